@@ -1,0 +1,3 @@
+"""asneeded: assist-as-needed robotic rehabilitation."""
+
+__version__ = "0.1.0"
