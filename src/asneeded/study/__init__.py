@@ -1,0 +1,1 @@
+"""Virtual studies: cohorts of simulated learners, the paper scenarios and experiments."""
