@@ -1,0 +1,245 @@
+"""``asneeded emken``: the trial-level assist-as-needed system of Emken, Bobrow & Reinkensmeyer."""
+
+from __future__ import annotations
+
+import json
+from enum import StrEnum
+from pathlib import Path
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from asneeded.analysis.identification import identify_learner, read_step_csv
+from asneeded.apps.emken_report import write_experiment, write_scenario
+from asneeded.control.emken import EmkenControllerParams
+from asneeded.study.emken_experiment import ExperimentConfig, VirtualWalker, run_experiment
+from asneeded.study.emken_scenarios import (
+    SCENARIOS,
+    TOLERABLE_ERROR,
+    EmkenScenarioConfig,
+    ScenarioResult,
+    run_scenario,
+)
+
+app = typer.Typer(
+    help=(
+        "The optimal assist-as-needed controller of Emken, Bobrow & Reinkensmeyer: trial-to-trial "
+        "learner (eq. 2-6, 14-15), robot controller (eq. 9-10), stability (eq. 11-13), the paper's "
+        "simulations (Fig. 1-4) and identification from catch trials (sect. VI)."
+    ),
+    no_args_is_help=True,
+)
+console = Console()
+
+ScenarioName = StrEnum("ScenarioName", {name.replace("-", "_"): name for name in SCENARIOS})
+
+_SCENARIO_HELP = "Which simulation: " + "; ".join(
+    f"{name} ({sc.figure}{', ' + sc.robot + ' robot' if sc.robot else ', no robot'}"
+    f"{', weakness' if sc.weak else ''})"
+    for name, sc in SCENARIOS.items()
+)
+
+
+def _progress() -> Progress:
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=False,
+    )
+
+
+def _summary_table(result: ScenarioResult) -> Table:
+    sim = result.simulation
+    e = sim.error[0]
+    onset = result.config.onset
+    after = e[onset - 1 :]
+    below = int(np.sum(after < TOLERABLE_ERROR))
+    table = Table(title=f"{result.scenario.name}: {result.scenario.figure}", show_header=False)
+    table.add_row("robot", result.label.split(": ", 1)[1])
+    table.add_row("steps", str(result.config.steps))
+    table.add_row("worst error after onset", f"{after.min():.4g}")
+    table.add_row(f"steps below tolerable error ({TOLERABLE_ERROR:g})", str(below))
+    table.add_row("final error", f"{e[-1]:.4g}")
+    table.add_row("final muscle force (N)", f"{sim.muscle_force[0, -1]:.4g}")
+    table.add_row("final robot force (N)", f"{sim.robot_force[0, -1]:.4g}")
+    if np.isfinite(sim.strength[0, -1]):
+        table.add_row("final strength (N)", f"{sim.strength[0, -1]:.4g}")
+    return table
+
+
+@app.command("simulate")
+def simulate(
+    scenario: ScenarioName = typer.Option(..., "--scenario", "-s", help=_SCENARIO_HELP),
+    impairment: float | None = typer.Option(None, help="Impairment force I in N (default -1)."),
+    g_h: float | None = typer.Option(
+        None, "--g-h", help="Human learning gain g_H, N/m (default 0.3)."
+    ),
+    k: float | None = typer.Option(None, "--k", help="Limb stiffness K, N/m (default 1)."),
+    f_h: float | None = typer.Option(
+        None, "--f-h", help="Human forgetting factor f_H (default 1)."
+    ),
+    lambda_r: float | None = typer.Option(
+        None, "--lambda-r", help="Force weight λ_R (default 0.01)."
+    ),
+    onset: int | None = typer.Option(None, help="Step of the impairment onset (default 25)."),
+    robot_onset: int | None = typer.Option(
+        None,
+        "--robot-onset",
+        help="Step the robot starts (default impairment onset; 50 for fig4-*).",
+    ),
+    m: float | None = typer.Option(
+        None, "--m", help="Strength time constant m, eq. 15 (default 0.98)."
+    ),
+    s_max: float | None = typer.Option(None, "--s-max", help="Full strength S_max, N (default 1)."),
+    f_r: float | None = typer.Option(None, "--f-r", help="Hand-set robot forgetting factor f_R."),
+    g_r: float | None = typer.Option(None, "--g-r", help="Hand-set robot error gain g_R."),
+    steps: int | None = typer.Option(None, help="Number of steps (default 400)."),
+    csv: Path | None = typer.Option(
+        None,
+        help="Write one row per step: step,impairment,robot_force,muscle_force,strength,error.",
+    ),
+    plot: Path | None = typer.Option(None, help="Write a PNG like the paper's figure."),
+    allow_unstable: bool = typer.Option(
+        False, "--allow-unstable", help="Simulate gains that fail Observation 1 or 2 anyway."
+    ),
+) -> None:
+    """Run one of the paper's simulations (Fig. 1-4) and write its CSV and figure."""
+    cfg = EmkenScenarioConfig.with_overrides(
+        impairment=impairment,
+        g_h=g_h,
+        k=k,
+        f_h=f_h,
+        lambda_r=lambda_r,
+        onset=onset,
+        robot_onset=robot_onset,
+        m=m,
+        s_max=s_max,
+        f_r=f_r,
+        g_r=g_r,
+        steps=steps,
+        allow_unstable=allow_unstable or None,
+    )
+    result = run_scenario(scenario.value, cfg)
+    for note in result.notes:
+        console.print(f"[yellow]note:[/] {note}")
+    if result.controller is not None and not result.controller.assist_as_needed:
+        console.print(
+            "[bold yellow]not assist-as-needed:[/] " + result.controller.describe(), highlight=False
+        )
+    console.print(_summary_table(result))
+    for path in write_scenario(result, csv=csv, plot=plot):
+        console.print(f"wrote {path}")
+
+
+@app.command("scenarios")
+def scenarios() -> None:
+    """List the scenarios with what the paper's figure shows."""
+    table = Table("name", "figure", "weakness", "robot", "what it shows")
+    for name, sc in SCENARIOS.items():
+        table.add_row(name, sc.figure, "yes" if sc.weak else "no", sc.robot or "none", sc.caption)
+    console.print(table)
+
+
+@app.command("identify")
+def identify(
+    csv: Path = typer.Argument(..., help="CSV with the columns step,field_force,step_height."),
+    lambda_r: float = typer.Option(0.01, "--lambda-r", help="Force weight λ_R for eq. 10."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
+) -> None:
+    """Fit the learner of eq. 2 to catch-trial data (sect. VI) and derive the robot gains (eq. 10).
+
+    Field force in N; step height in any length unit (K comes out in N per that unit, x_d in it).
+    """
+    step, force, height = read_step_csv(csv)
+    fit = identify_learner(force, height, step=step)
+    gains = EmkenControllerParams.optimal(fit.f_h, fit.g_h, fit.k, lambda_r, allow_unstable=True)
+    values = {
+        "f_H": fit.f_h,
+        "g_H": fit.g_h,
+        "K": fit.k,
+        "x_d": fit.x_d,
+        "r2": fit.r2,
+        "f_R": float(gains.f_r[0]),
+        "g_R": float(gains.g_r[0]),
+        "c_R": float(gains.c_r[0]),
+    }
+    if as_json:
+        typer.echo(json.dumps(values))
+        return
+    table = Table("parameter", "value", title=f"identified learner ({fit.n_pairs} step pairs)")
+    for key, value in values.items():
+        table.add_row(key, f"{value:.6g}")
+    console.print(table)
+    if not gains.assist_as_needed:
+        console.print(
+            "[bold yellow]warning:[/] the derived gains are not assist-as-needed: "
+            + gains.describe()
+        )
+
+
+def _run_experiment(out: Path, seed: int, noise: float, lambda_r: float) -> None:
+    cfg = ExperimentConfig(
+        subject=VirtualWalker(measurement_noise_cm=noise), lambda_r=lambda_r, seed=seed
+    )
+    result = run_experiment(cfg)
+    table = Table(
+        "parameter",
+        "true",
+        "identified",
+        "relative error",
+        title=f"identification (R² = {result.fit.r2:.3f})",
+    )
+    for name, row in result.true_vs_identified().iterrows():
+        table.add_row(
+            str(name),
+            f"{row['true']:.4g}",
+            f"{row['identified']:.4g}",
+            f"{row['relative_error']:+.2%}",
+        )
+    console.print(table)
+    console.print(f"robot gains (eq. 10, λ_R = {lambda_r:g}): " + result.gains.describe())
+    eff = Table("effect", "cm / N", title="second experiment")
+    for key, value in result.effects.items():
+        eff.add_row(key, f"{value:.3f}")
+    console.print(eff)
+    for path in write_experiment(result, out):
+        console.print(f"wrote {path}")
+
+
+@app.command("experiment")
+def experiment(
+    out: Path = typer.Option(Path("emken-experiment"), help="Folder for CSVs and figures."),
+    seed: int = typer.Option(0, help="Random seed of catch trials and noise."),
+    noise: float = typer.Option(0.1, help="Measurement noise of step height, SD in cm."),
+    lambda_r: float = typer.Option(0.01, "--lambda-r", help="Force weight λ_R (cm²/N²)."),
+) -> None:
+    """Both experiments of sect. VI on a virtual walker: identify, then assist as needed."""
+    _run_experiment(out, seed, noise, lambda_r)
+
+
+@app.command("demo")
+def demo(
+    out: Path = typer.Option(Path("asneeded-demo"), help="Folder for every CSV and figure."),
+) -> None:
+    """The whole Emken demonstration: the five scenarios and the validation experiment."""
+    with _progress() as progress:
+        task = progress.add_task("paper scenarios", total=len(SCENARIOS))
+        results = []
+        for name in SCENARIOS:
+            result = run_scenario(name)
+            write_scenario(result, csv=out / f"{name}.csv", plot=out / f"{name}.png")
+            results.append(result)
+            progress.advance(task)
+    for result in results:
+        console.print(_summary_table(result))
+    _run_experiment(out / "experiment", seed=0, noise=0.1, lambda_r=0.01)
+    console.print(
+        f"[bold green]done:[/] scenario CSVs and PNGs in {out}/, experiment in "
+        f"{out / 'experiment'}/"
+    )
