@@ -317,9 +317,6 @@ class LearnerIdentifier:
     x_d_: float
     r2_: float
 
-    def __init__(self) -> None:
-        pass
-
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
 

@@ -33,6 +33,7 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from asneeded._validation import ParameterError, batch_array, cohort_size, require
+from asneeded.models.trial_learner import TrialLearnerParams
 
 __all__ = [
     "EmkenController",
@@ -152,9 +153,10 @@ class StabilityReport:
     """What the paper's two observations say about a set of gains (arrays over learners).
 
     Attributes:
-        d0: contraction ratio of the coupled error (eq. 11-13; see module docstring).
+        d0: contraction ratio of the coupled error (eq. 11-13; see module docstring); for
+            hand-set gains whose pair oscillates (complex eigenvalues) its real part.
         d1: gain on impairment changes (eq. 12).
-        spectral_radius: |d0|.
+        spectral_radius: |d0| (the modulus of the dominant eigenvalue): < 1 means stable.
         out_forgets: f_R < f_H (Observation 1).
         human_stable: |f_H - g_H/K| < 1, the human learner alone is stable.
         assist_as_needed: out-forgets and the pair is stable.
@@ -273,18 +275,9 @@ class EmkenControllerParams:
         if fixed and f_r is not None:
             raise ParameterError("fixed assistance sets f_R = 1; do not also give f_r")
         n = cohort_size(f_h, g_h, k, lambda_r, f_r, g_r)
-        f_h = batch_array("f_h (human forgetting factor)", f_h, n)
-        g_h = batch_array("g_h (human learning gain, N per length unit)", g_h, n)
-        k = batch_array("k (limb stiffness, N per length unit)", k, n)
+        model = TrialLearnerParams(f_h=f_h, g_h=g_h, k=k)  # validated like any learner
+        f_h, g_h, k = (batch_array(name, getattr(model, name), n) for name in ("f_h", "g_h", "k"))
         lambda_r = batch_array("lambda_r (force weight, length²/N²)", lambda_r, n)
-        require(
-            "f_h",
-            f_h,
-            lambda a: (a > 0) & (a <= 1),
-            "in (0, 1]",
-            "it is the fraction of muscle force the human retains between steps (eq. 3)",
-        )
-        require("k", k, lambda a: a > 0, "> 0", "the limb is a spring of positive stiffness")
         require(
             "lambda_r",
             lambda_r,

@@ -65,42 +65,48 @@ def plot_scenario(result: ScenarioResult, path: str | Path) -> Path:
     ax_f.set_xlabel("step number")
 
     cfg = result.config
+    robot_onset = result.robot_onset
     for ax in (ax_e, ax_f):
         ax.axvline(cfg.onset, color="tab:purple", lw=0.8, ls="-.")
-        if result.robot_onset is not None and result.robot_onset != cfg.onset:
-            ax.axvline(result.robot_onset, color="tab:green", lw=0.8, ls="-.")
+        if robot_onset is not None and robot_onset != cfg.onset:
+            ax.axvline(robot_onset, color="tab:green", lw=0.8, ls="-.")
+    onset_label = "impairment onset"
+    if robot_onset == cfg.onset:
+        onset_label += " + robot on"
     ax_e.annotate(
-        "impairment onset",
-        (cfg.onset, ax_e.get_ylim()[1]),
-        xytext=(3, -12),
+        onset_label,
+        (cfg.onset, 1.0),
+        xycoords=("data", "axes fraction"),
+        xytext=(4, -12),
         textcoords="offset points",
         fontsize=8,
         color="tab:purple",
     )
-    if result.robot_onset is not None:
+    if robot_onset is not None and robot_onset != cfg.onset:
         ax_f.annotate(
             "robot on",
-            (result.robot_onset, ax_f.get_ylim()[1]),
-            xytext=(3, -12),
+            (robot_onset, 0.0),
+            xycoords=("data", "axes fraction"),
+            xytext=(4, 4),
             textcoords="offset points",
             fontsize=8,
             color="tab:green",
         )
-    ax_e.legend(loc="lower right", fontsize=8)
-    ax_f.legend(loc="center right", fontsize=8)
+    ax_e.legend(loc="best", fontsize=8)
+    ax_f.legend(loc="best", fontsize=8)
     title = f"{result.scenario.name} ({result.scenario.figure})"
     if result.controller is not None and not result.controller.assist_as_needed:
         title += ": NOT assist-as-needed"
-    fig.suptitle(title, fontsize=12, fontweight="bold")
+    fig.suptitle(title, fontsize=12, fontweight="bold", y=0.985)
     fig.text(
         0.5,
-        0.935,
+        0.945,
         "\n".join(textwrap.wrap(result.scenario.caption, 110)),
         ha="center",
         va="top",
         fontsize=8,
     )
-    fig.tight_layout(rect=(0, 0, 1, 0.89))
+    fig.tight_layout(rect=(0, 0, 1, 0.92))
     return _save(fig, path)
 
 
