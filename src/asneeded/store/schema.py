@@ -1,0 +1,142 @@
+"""The store's tables as SQLAlchemy 2.0 ORM models, and the schema version they make up.
+
+Portable SQL only (SQLite and PostgreSQL): JSON columns are ``sqlalchemy.JSON``, times of day are
+timezone-aware UTC, times within a session are float seconds of session time.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    CheckConstraint,
+    DateTime,
+    Dialect,
+    Double,
+    ForeignKey,
+    Index,
+    Integer,
+    MetaData,
+    String,
+    Text,
+    UniqueConstraint,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+from sqlalchemy.types import TypeDecorator
+
+SCHEMA_VERSION = 1
+"""Version of the tables below; bump it (and add a migration) whenever they change."""
+
+SCHEMA_VERSION_KEY = "schema_version"
+SESSION_STATUSES = ("running", "completed", "aborted")
+
+# Named constraints, so that later migrations (e.g. Alembic) can refer to them on every backend.
+_NAMING = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_N_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+_JSON = JSON(none_as_null=True)  # Python None is SQL NULL, so "IS NULL" finds it
+
+
+class UTCDateTime(TypeDecorator[datetime]):
+    """A timezone-aware UTC datetime on every backend (SQLite keeps no zone: it is added back)."""
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value: datetime | None, dialect: Dialect) -> datetime | None:
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            raise ValueError("store times must be timezone-aware (UTC)")
+        return value.astimezone(UTC)
+
+    def process_result_value(self, value: datetime | None, dialect: Dialect) -> datetime | None:
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            return value.replace(tzinfo=UTC)
+        return value.astimezone(UTC)
+
+
+class Base(DeclarativeBase):
+    """Declarative base of the store's tables."""
+
+    metadata = MetaData(naming_convention=_NAMING)
+
+
+class MetaEntry(Base):
+    """Key/value facts about the store itself (the schema version)."""
+
+    __tablename__ = "meta"
+
+    key: Mapped[str] = mapped_column(String(64), primary_key=True)
+    value: Mapped[str] = mapped_column(String(255))
+
+
+class PatientRow(Base):
+    """A patient, real or virtual, known only by a pseudonymous code."""
+
+    __tablename__ = "patients"
+
+    code: Mapped[str] = mapped_column(String(20), primary_key=True)
+    preset: Mapped[str | None] = mapped_column(String(128))
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    attributes: Mapped[dict[str, Any]] = mapped_column(_JSON)
+
+
+class SessionRow(Base):
+    """One therapy session of one patient, with the manifest that makes it reproducible."""
+
+    __tablename__ = "sessions"
+    __table_args__ = (
+        CheckConstraint("status IN ('running', 'completed', 'aborted')", name="status"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    patient_code: Mapped[str] = mapped_column(ForeignKey("patients.code"), index=True)
+    started_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    status: Mapped[str] = mapped_column(String(16))
+    manifest: Mapped[dict[str, Any]] = mapped_column(_JSON)
+
+
+class TrialRow(Base):
+    """One completed trial (movement) of a session: its summary, controller state and ticks."""
+
+    __tablename__ = "trials"
+    __table_args__ = (
+        UniqueConstraint("session_id", "trial_index"),
+        Index("ix_trials_dof", "dof"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id"))
+    trial_index: Mapped[int] = mapped_column(Integer)
+    dof: Mapped[str] = mapped_column(String(64))
+    kind: Mapped[str] = mapped_column(String(32))
+    started_s: Mapped[float] = mapped_column(Double)
+    ended_s: Mapped[float] = mapped_column(Double)
+    summary: Mapped[dict[str, Any]] = mapped_column(_JSON)
+    controller_state: Mapped[dict[str, Any] | None] = mapped_column(_JSON, nullable=True)
+    ticks_path: Mapped[str | None] = mapped_column(String(255))
+
+
+class EventRow(Base):
+    """Something that happened in a session (a safety trip, an operator action), with its cause."""
+
+    __tablename__ = "events"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id"), index=True)
+    trial_index: Mapped[int | None] = mapped_column(Integer)
+    time_s: Mapped[float] = mapped_column(Double)
+    kind: Mapped[str] = mapped_column(String(64))
+    cause: Mapped[str] = mapped_column(Text)
+    detail: Mapped[dict[str, Any] | None] = mapped_column(_JSON, nullable=True)
