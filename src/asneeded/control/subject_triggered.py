@@ -19,11 +19,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from asneeded._validation import ParameterError
 from asneeded.control.base import Observation, TrialSpec, as_units
-from asneeded.control.trajectories import minimum_jerk
 
 __all__ = ["FixedStepPolicy", "STController", "STParams", "SuccessFatiguePolicy"]
 
@@ -102,6 +102,39 @@ class SuccessFatiguePolicy:
         return f_th + self.step_nm * (up.astype(float) - down.astype(float))
 
 
+# Rows of the ST state array (one column per unit).
+MODE, TAU, T_TRIG, X0, X1, FORCE, XD = range(7)
+N_STATE = 7
+
+
+@njit(cache=True, error_model="numpy")
+def _st_tick(prm, st, x, v, dt, out_torque):
+    """One tick for every unit: the wall and trigger while holding, the PD once moving."""
+    k_wall, b_wall, kp, kd, t_st = prm[0], prm[1], prm[2], prm[3], prm[4]
+    f_th = prm[5:]
+    for j in range(x.size):
+        tau = st[TAU, j] + dt
+        st[TAU, j] = tau
+        x0, x1 = st[X0, j], st[X1, j]
+        direction = 1.0 if x1 > x0 else -1.0
+        if st[MODE, j] == HOLD:
+            force = k_wall * (x[j] - x0) * direction  # the patient's push, read from the wall
+            st[FORCE, j] = force
+            if force > f_th[j]:
+                st[MODE, j] = MOVE
+                st[T_TRIG, j] = tau
+        if st[MODE, j] == HOLD:
+            st[XD, j] = x0
+            out_torque[j] = k_wall * (x0 - x[j]) - b_wall * v[j]
+        else:
+            s = min(max((tau - st[T_TRIG, j]) / t_st, 0.0), 1.0)
+            xd = x0 + (x1 - x0) * s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)  # minimum jerk
+            vd = (x1 - x0) / t_st * 30.0 * s * s * (1.0 - s) * (1.0 - s)
+            st[XD, j] = xd
+            st[FORCE, j] = 0.0
+            out_torque[j] = kp * (xd - x[j]) + kd * (vd - v[j])
+
+
 class STController:
     """The ST controller for N units: hold behind a wall, trigger on F_th, carry to the target."""
 
@@ -109,55 +142,65 @@ class STController:
         self.params = params
         self.n = int(n)
         self.f_th = np.full(self.n, params.f_th_init)
-        self.mode = np.full(self.n, HOLD)
-        self.trigger_time_s = np.full(self.n, np.nan)
-        self.trigger_position_rad = np.zeros(self.n)
-        self.patient_force_nm = np.zeros(self.n)
-        self.desired_rad = np.zeros(self.n)
+        self.state = np.zeros((N_STATE, self.n))
+        self.state[T_TRIG] = np.nan
+        self.torque = np.zeros(self.n)
         self._spec: TrialSpec | None = None
+        self._prm = self.packed_params()
+
+    @property
+    def mode(self) -> NDArray[np.int64]:
+        """HOLD (0) or MOVE (1) per unit."""
+        return self.state[MODE].astype(np.int64)
+
+    @property
+    def trigger_time_s(self) -> NDArray[np.float64]:
+        """When each unit triggered (s into the trial), NaN before."""
+        return self.state[T_TRIG].copy()
+
+    @property
+    def patient_force_nm(self) -> NDArray[np.float64]:
+        """The patient's push toward the target read from the wall (N·m), 0 once moving."""
+        return self.state[FORCE].copy()
+
+    @property
+    def desired_rad(self) -> NDArray[np.float64]:
+        """The robot's desired position (start while holding, then the minimum-jerk path)."""
+        return self.state[XD].copy()
+
+    def packed_params(self) -> NDArray[np.float64]:
+        """The kernel's parameter vector: k_wall, b_wall, kp, kd, t_ST, then F_th per unit."""
+        p = self.params
+        return np.concatenate([[p.k_wall, p.b_wall, p.kp, p.kd, p.t_st], self.f_th])
 
     def begin_trial(self, spec: TrialSpec) -> None:
         """Hold the start position until the patient pushes toward the target harder than F_th."""
         if spec.n != self.n:
             raise ParameterError(f"the trial is for {spec.n} units, the controller has {self.n}")
         self._spec = spec
-        self.mode[:] = HOLD
-        self.trigger_time_s[:] = np.nan
-        self.desired_rad = spec.start_rad.copy()
-        self._t = 0.0
+        st = self.state
+        st[MODE] = HOLD
+        st[TAU] = 0.0
+        st[T_TRIG] = np.nan
+        st[X0], st[X1], st[XD] = spec.start_rad, spec.target_rad, spec.start_rad
+        st[FORCE] = 0.0
+        self._prm = self.packed_params()
 
     def step(self, obs: Observation) -> NDArray[np.float64]:
         """Torque (N·m): the wall while holding, the PD along the minimum-jerk path once moving."""
-        spec = self._spec
-        if spec is None:
+        if self._spec is None:
             raise RuntimeError("step called outside a trial: call begin_trial first")
-        p = self.params
         x = as_units("position_rad", obs.position_rad, self.n)
         v = as_units("velocity_rad_s", obs.velocity_rad_s, self.n)
-        self._t += obs.dt_s
-        direction = np.sign(spec.target_rad - spec.start_rad)
-        hold = self.mode == HOLD
-        self.patient_force_nm = np.where(hold, p.k_wall * (x - spec.start_rad) * direction, 0.0)
-        trigger = hold & (self.patient_force_nm > self.f_th)
-        self.mode[trigger] = MOVE
-        self.trigger_time_s[trigger] = self._t
-        self.trigger_position_rad[trigger] = spec.start_rad[trigger]
-        moving = self.mode == MOVE
-        tau_move = np.where(moving, self._t - np.nan_to_num(self.trigger_time_s), 0.0)
-        xd, vd, _ = minimum_jerk(spec.start_rad, spec.target_rad, p.t_st, tau_move)
-        xd = np.where(moving, xd, spec.start_rad)
-        vd = np.where(moving, vd, 0.0)
-        self.desired_rad = xd
-        wall = p.k_wall * (spec.start_rad - x) - p.b_wall * v
-        carry = p.kp * (xd - x) + p.kd * (vd - v)
-        return np.where(moving, carry, wall)
+        _st_tick(self._prm, self.state, x, v, float(obs.dt_s), self.torque)
+        return self.torque.copy()
 
     @property
     def reached(self) -> NDArray[np.bool_]:
         """Units whose carried movement has finished (t_ST after the trigger)."""
-        return (self.mode == MOVE) & (
-            self._t - np.nan_to_num(self.trigger_time_s, nan=np.inf) >= self.params.t_st
-        )
+        st = self.state
+        started = np.nan_to_num(st[T_TRIG], nan=np.inf)
+        return (st[MODE] == MOVE) & (st[TAU] - started >= self.params.t_st)
 
     def end_trial(self) -> dict[str, NDArray[Any]]:
         """Per-unit summary: whether the patient triggered, and when (s into the trial)."""
@@ -165,8 +208,8 @@ class STController:
             raise RuntimeError("end_trial called outside a trial")
         self._spec = None
         return {
-            "triggered": self.mode == MOVE,
-            "trigger_time_s": self.trigger_time_s.copy(),
+            "triggered": self.state[MODE] == MOVE,
+            "trigger_time_s": self.trigger_time_s,
             "f_th": self.f_th.copy(),
         }
 
