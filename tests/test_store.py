@@ -313,3 +313,15 @@ def test_unknown_records_and_misuse_are_refused(db_path):
 
     with pytest.raises(StoreError, match="closed"):
         store.list_patients()
+
+
+def test_update_attributes_merges_and_checks_privacy(tmp_path):
+    from asneeded.store import PrivacyError, Store
+
+    with Store(tmp_path / "s.db") as store:
+        code = store.new_patient(preset="isci-moderate", attributes={"a": 1, "b": {"x": 2}})
+        store.update_attributes(code, {"b": {"y": 3}, "c": [1, 2]})
+        assert store.get_patient(code).attributes == {"a": 1, "b": {"y": 3}, "c": [1, 2]}
+        with pytest.raises(PrivacyError):
+            store.update_attributes(code, {"state": {"birthdate": "x"}})
+        assert store.get_patient(code).attributes["a"] == 1

@@ -980,6 +980,9 @@ def _advance_block(
                 out_tau[t, j] = tv
 
 
+advance_one_tick = _advance_block  # public name for the fused session loop (one tick: T = 1)
+
+
 @njit(cache=True, error_model="numpy", nogil=True)
 def _advance_kernel(
     p, c, x, tau_robot, motor, sensor, noise_pos, dt, sensed, out_angle, out_vel, out_tau
@@ -1439,6 +1442,39 @@ class JointPatients:
             noise.pos += take
             state.tick += take
             done += take
+
+    def kernel_arrays(self, dt_s: float) -> tuple[NDArray[np.float64], ...]:
+        """(params, constants, state, motor noise, sensor noise) for a compiled loop that calls
+        :func:`advance_one_tick` itself (the simulated session runner). The noise of tick
+        ``noise_position`` onward is valid up to ``noise_window``; report ticks with
+        :meth:`consumed` and refill with :meth:`refill_noise` when the window is used up."""
+        self._prepare(dt_s)
+        noise = self._noise
+        if noise.pos == noise.window:
+            noise.refill()
+        return self.params._packed, self._const, self.state.x, noise.motor, noise.sensor
+
+    @property
+    def noise_position(self) -> int:
+        """First unused tick of the current noise window."""
+        return self._noise.pos
+
+    @property
+    def noise_window(self) -> int:
+        """Ticks per noise window."""
+        return self._noise.window
+
+    def consumed(self, ticks: int) -> None:
+        """A compiled loop advanced every patient ``ticks`` ticks with this window's noise."""
+        if not 0 <= ticks <= self._noise.window - self._noise.pos:
+            raise ValueError(f"{ticks} ticks do not fit the noise window")
+        self._noise.pos += ticks
+        self.state.tick += ticks
+
+    def refill_noise(self) -> None:
+        """Draw the next noise window (when :attr:`noise_position` reached the window)."""
+        if self._noise.pos == self._noise.window:
+            self._noise.refill()
 
     def step(
         self, robot_torque_nm: ArrayLike, dt_s: float = 0.001

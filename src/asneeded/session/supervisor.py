@@ -721,6 +721,22 @@ class SafetySupervisor:
             self._record_tick_events(t)
         return out
 
+    # -- fused simulation loops ---------------------------------------------------------------
+
+    def kernel_arrays(
+        self,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """(limits, state, inputs, events) for a compiled loop that calls :func:`supervise_tick`
+        itself (the simulated session runner); report back with :meth:`ticked`."""
+        return self._p, self._x, self._inp, self._ev
+
+    def ticked(self, t_s: float, n_events: int) -> None:
+        """A compiled loop advanced the supervisor to clock ``t_s``; ``n_events`` on that last
+        tick (the loop returns on every tick that has events, so none is missed)."""
+        self._t = float(t_s)
+        if n_events:
+            self._record_tick_events(self._t)
+
     # -- operator actions -------------------------------------------------------------------
 
     def stop(self, reason: str = "operator", units: ArrayLike | None = None) -> None:

@@ -212,6 +212,15 @@ class Store:
             raise StoreError(f"patient {code} already exists") from exc
         return code
 
+    def update_attributes(self, code: str, attributes: Mapping[str, Any]) -> None:
+        """Merge ``attributes`` into the patient's (top-level keys replaced), e.g. a virtual
+        patient's model state after a session. Checked like :meth:`new_patient`'s."""
+        code = validate_code(code)
+        attrs = _attributes(attributes)
+        with self._transaction() as s:
+            row = _patient(s, code)
+            row.attributes = {**(row.attributes or {}), **attrs}
+
     def get_patient(self, code: str) -> PatientInfo:
         """The patient with this code; StoreError when unknown."""
         code = validate_code(code)

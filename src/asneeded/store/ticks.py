@@ -87,7 +87,7 @@ def write_ticks_atomic(path: Path, table: pa.Table) -> None:
     tmp = Path(tmp_name)
     try:
         with os.fdopen(fd, "wb") as fh:
-            pq.write_table(table, fh)
+            pq.write_table(table, fh, compression="zstd")
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)

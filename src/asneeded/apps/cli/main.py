@@ -9,7 +9,7 @@ from rich.console import Console
 
 import asneeded
 from asneeded._validation import ParameterError
-from asneeded.apps.cli import emken
+from asneeded.apps.cli import emken, session
 
 app = typer.Typer(
     name="asneeded",
@@ -22,6 +22,8 @@ app = typer.Typer(
     rich_markup_mode="rich",
 )
 app.add_typer(emken.app, name="emken")
+app.add_typer(session.session_app, name="session")
+app.add_typer(session.sessions_app, name="sessions")
 
 _err = Console(stderr=True)
 

@@ -1,0 +1,250 @@
+"""``asneeded session`` / ``asneeded sessions``: run virtual therapy sessions and look at them."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from enum import StrEnum
+from pathlib import Path
+from typing import Any
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from asneeded._validation import ParameterError
+from asneeded.models.joint_presets import preset_names
+from asneeded.session.protocols import DOFS, ProtocolParams
+from asneeded.session.therapy import SessionReport, TherapyConfig, run_programme
+from asneeded.store import Store
+
+session_app = typer.Typer(
+    help="Run a virtual therapy programme, or show one session.", no_args_is_help=True
+)
+sessions_app = typer.Typer(help="List recorded sessions.", no_args_is_help=True)
+console = Console()
+
+Controller = StrEnum("Controller", {"aan": "aan", "st": "st"})
+Dof = StrEnum("Dof", {d.replace("-", "_"): d for d in (*DOFS, "all")})
+
+
+def default_store() -> str:
+    """ASNEEDED_STORE, else asneeded.db in the user's data folder (XDG_DATA_HOME)."""
+    env = os.environ.get("ASNEEDED_STORE")
+    if env:
+        return env
+    base = Path(os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share")
+    folder = base / "asneeded"
+    folder.mkdir(parents=True, exist_ok=True)
+    return str(folder / "asneeded.db")
+
+
+def _fmt(v: float, spec: str = ".3g") -> str:
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
+
+
+def _print_report(rep: SessionReport) -> None:
+    table = Table(
+        "DOF",
+        "repetitions",
+        "completed",
+        "mean K_D (N·m·s/deg)",
+        "final T_end (s)",
+        "final F_th (N·m)",
+        "faults",
+        title=f"session {rep.number} (id {rep.session_id})",
+    )
+    for d in rep.dofs:
+        table.add_row(
+            d.dof,
+            str(d.repetitions),
+            str(d.completed),
+            _fmt(d.mean_kd),
+            _fmt(d.final_t_end_s),
+            _fmt(d.final_f_th_nm),
+            str(d.faults),
+        )
+    console.print(table)
+
+
+@session_app.command("run")
+def run(
+    patient_preset: str | None = typer.Option(
+        None, "--patient-preset", help=f"Virtual patient preset: {', '.join(preset_names())}."
+    ),
+    patient: str | None = typer.Option(None, "--patient", help="A stored patient code instead."),
+    controller: Controller = typer.Option(Controller.aan, help="aan or st."),
+    dof: Dof = typer.Option(Dof.elbow, help="Which DOF to train, or all four."),
+    sessions: int = typer.Option(1, min=1, help="Number of sessions."),
+    minutes: float = typer.Option(90.0, help="Session budget in minutes (with ~5 min set-up)."),
+    store: str | None = typer.Option(
+        None, help="Store path or URL (default: ASNEEDED_STORE or the user data folder)."
+    ),
+    seed: int = typer.Option(0, help="Random seed of the virtual patient."),
+    ticks: bool = typer.Option(True, "--ticks/--no-ticks", help="Record every tick."),
+) -> None:
+    """Run a virtual therapy programme on the simulated MAHI Exo-II and record it."""
+    if (patient_preset is None) == (patient is None):
+        raise ParameterError("give exactly one of --patient-preset NAME or --patient CODE")
+    setup = min(5.0, minutes / 10)
+    cfg = TherapyConfig(
+        controller=controller.value,
+        dofs=DOFS if dof.value == "all" else (dof.value,),
+        protocol=ProtocolParams(session_minutes=minutes, setup_minutes=setup),
+        record_ticks=ticks,
+    )
+    where = store or default_store()
+    with (
+        Store(where) as db,
+        Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            TextColumn("{task.completed}/{task.total} sessions"),
+            TimeElapsedColumn(),
+            console=console,
+        ) as progress,
+    ):
+        task = progress.add_task("virtual therapy", total=sessions)
+
+        def done(rep: SessionReport) -> None:
+            progress.advance(task)
+            progress.console.print(f"session {rep.number} recorded as id {rep.session_id}")
+            _print_report(rep)
+
+        run_programme(
+            db,
+            patient_preset,
+            cfg,
+            sessions=sessions,
+            seed=seed,
+            patient_code=patient,
+            on_session=done,
+        )
+    console.print(f"store: {where}")
+
+
+def _session_rows(db: Store) -> list[dict[str, Any]]:
+    rows = []
+    for s in db.list_sessions():
+        manifest = db.get_session(s.id).manifest
+        rows.append(
+            {
+                "id": s.id,
+                "patient": s.patient_code,
+                "status": str(s.status),
+                "started_at": s.started_at.isoformat(),
+                "trials": s.n_trials,
+                "controller": (manifest.get("controller") or {}).get("kind"),
+                "session_number": manifest.get("session_number"),
+            }
+        )
+    return rows
+
+
+@sessions_app.command("list")
+def list_sessions(
+    store: str | None = typer.Option(None, help="Store path or URL."),
+    as_json: bool = typer.Option(False, "--json", help="One JSON array for scripts."),
+) -> None:
+    """Every recorded session, oldest first."""
+    with Store(store or default_store()) as db:
+        rows = _session_rows(db)
+    if as_json:
+        typer.echo(json.dumps(rows))
+        return
+    table = Table("id", "patient", "session", "controller", "status", "trials", "started (UTC)")
+    for r in rows:
+        table.add_row(
+            str(r["id"]),
+            r["patient"],
+            str(r["session_number"]),
+            str(r["controller"]),
+            r["status"],
+            str(r["trials"]),
+            r["started_at"][:19],
+        )
+    console.print(table)
+
+
+def session_summary(db: Store, session_id: int) -> dict[str, Any]:
+    """Per DOF: repetitions, mean K_D, final T_end or F_th, and the trial summaries."""
+    detail = db.get_session(session_id)
+    per_dof: dict[str, dict[str, Any]] = {}
+    for trial in detail.trials:
+        d = per_dof.setdefault(
+            trial.dof,
+            {
+                "repetitions": 0,
+                "completed": 0,
+                "kd": [],
+                "final_t_end_s": None,
+                "final_f_th_nm": None,
+                "trials": [],
+            },
+        )
+        s = trial.summary or {}
+        d["trials"].append({"index": trial.index, "kind": trial.kind, **s})
+        if trial.kind != "training":
+            continue
+        d["repetitions"] += 1
+        d["completed"] += int(bool(s.get("completed")))
+        if s.get("controller_kd") is not None:
+            d["kd"].append(s["controller_kd"])
+        if s.get("controller_t_end_next") is not None:
+            d["final_t_end_s"] = s["controller_t_end_next"]
+        if s.get("controller_f_th") is not None:
+            d["final_f_th_nm"] = s["controller_f_th"]
+    for e in detail.events:
+        if e.kind == "threshold" and e.detail and "f_th_nm" in e.detail:
+            for d in per_dof.values():
+                d["final_f_th_nm"] = e.detail["f_th_nm"]
+    out = {}
+    for dof, d in per_dof.items():
+        kd = d.pop("kd")
+        d["mean_kd_nms_per_deg"] = (sum(kd) / len(kd)) * math.pi / 180 if kd else None
+        out[dof] = d
+    return {
+        "id": detail.id,
+        "patient": detail.patient_code,
+        "status": str(detail.status),
+        "manifest": detail.manifest,
+        "dofs": out,
+        "events": [{"time_s": e.time_s, "kind": e.kind, "cause": e.cause} for e in detail.events],
+    }
+
+
+@session_app.command("show")
+def show(
+    session_id: int = typer.Argument(..., help="Session id (see `asneeded sessions list`)."),
+    store: str | None = typer.Option(None, help="Store path or URL."),
+    as_json: bool = typer.Option(False, "--json", help="One JSON object for scripts."),
+) -> None:
+    """One session: per DOF the repetitions, mean K_D, final T_end or F_th, trial summaries."""
+    with Store(store or default_store()) as db:
+        summary = session_summary(db, session_id)
+    if as_json:
+        typer.echo(json.dumps(summary))
+        return
+    console.print(f"session {summary['id']} of {summary['patient']} ({summary['status']})")
+    table = Table(
+        "DOF",
+        "repetitions",
+        "completed",
+        "mean K_D (N·m·s/deg)",
+        "final T_end (s)",
+        "final F_th (N·m)",
+        "trials",
+    )
+    for dof, d in summary["dofs"].items():
+        table.add_row(
+            dof,
+            str(d["repetitions"]),
+            str(d["completed"]),
+            _fmt(d["mean_kd_nms_per_deg"]),
+            _fmt(d["final_t_end_s"]),
+            _fmt(d["final_f_th_nm"]),
+            str(len(d["trials"])),
+        )
+    console.print(table)

@@ -1,0 +1,149 @@
+"""The simulated session runner: movements on a simulated clock, as fast as the machine allows.
+
+:class:`SimRunner` drives a :class:`~asneeded.devices.sim.SimDevice` with a controller (AAN, ST,
+or none: robot unpowered) through the safety supervisor, one movement at a time, with the compiled
+loop of :mod:`asneeded.session.sim_loop`. Every tick can be recorded (the columns of
+:data:`~asneeded.session.sim_loop.RECORD_ROWS`), every supervisor event is collected with its
+session time, and the clock runs on across movements (the supervisor's watchdog and fades are
+timed on it).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from asneeded._validation import ParameterError
+from asneeded.control.base import TrialSpec
+from asneeded.control.pehlivan_aan import AANController
+from asneeded.control.subject_triggered import STController
+from asneeded.devices.sim import SimDevice
+from asneeded.session.sim_loop import (
+    CONTROLLER_AAN,
+    CONTROLLER_NONE,
+    CONTROLLER_ST,
+    RECORD_ROWS,
+    run_ticks,
+)
+from asneeded.session.supervisor import SafetySupervisor, SupervisorEvent
+
+__all__ = ["MovementResult", "SimRunner"]
+
+
+@dataclass
+class MovementResult:
+    """One movement of every unit: its ticks (if recorded), the summaries and the events."""
+
+    started_s: float
+    ended_s: float
+    ticks: dict[str, NDArray[np.float64]] = field(default_factory=dict)  # (T, N) each
+    patient: dict[str, NDArray[Any]] = field(default_factory=dict)
+    controller: dict[str, NDArray[Any]] = field(default_factory=dict)
+    events: list[SupervisorEvent] = field(default_factory=list)
+
+
+class SimRunner:
+    """Runs movements of N simulated units: device + controller + supervisor, fused per tick."""
+
+    def __init__(
+        self,
+        device: SimDevice,
+        controller: AANController | STController | None,
+        supervisor: SafetySupervisor,
+    ) -> None:
+        n = device.patients.n
+        if supervisor.n != n or (controller is not None and controller.n != n):
+            raise ParameterError("device, controller and supervisor must serve the same units")
+        self.device = device
+        self.controller = controller
+        self.supervisor = supervisor
+        self.t_s = 0.0
+        self._cmd = np.zeros(n)
+        self._xd = np.zeros(n)
+        self._est = np.zeros(n)
+        self._sent = np.zeros(n)
+        self._tau = np.zeros((1, n))
+        self._empty1 = np.zeros(0)
+        self._empty2 = np.zeros((0, 0))
+        self._empty3 = np.zeros((len(RECORD_ROWS), 0, 0))
+
+    @property
+    def n(self) -> int:
+        """Number of units."""
+        return self.device.patients.n
+
+    def run_movement(
+        self,
+        spec: TrialSpec,
+        duration_s: float,
+        *,
+        powered: bool = True,
+        record: bool = True,
+        stop_when: Callable[[], bool] | None = None,
+        check_every_s: float = 0.1,
+    ) -> MovementResult:
+        """Show the target, run up to ``duration_s`` of simulated time, end the trial.
+
+        With ``powered=False`` the robot is unpowered (evaluation, calibration): no controller
+        torque, the patient moves alone against the robot's passive dynamics. ``stop_when`` is
+        asked every ``check_every_s`` of simulated time whether the movement is over.
+        """
+        if not (np.isfinite(duration_s) and duration_s > 0):
+            raise ParameterError(f"duration_s must be > 0, got {duration_s!r}")
+        dev, patients = self.device, self.device.patients
+        dt = dev.info.dt_s
+        ctrl = self.controller if powered else None
+        patients.begin_trial(spec.target_rad)
+        kind = CONTROLLER_NONE
+        e1, e2 = self._empty1, self._empty2
+        a_args: tuple = (e1, e2, e2, e2, e1)
+        s_args: tuple = (e1, e2)
+        if isinstance(ctrl, AANController):
+            ctrl.begin_trial(spec)
+            kind = CONTROLLER_AAN
+            a_args = (ctrl._prm, ctrl.state, ctrl.theta, ctrl.centers, ctrl.width)
+        elif isinstance(ctrl, STController):
+            ctrl.begin_trial(spec)
+            kind = CONTROLLER_ST
+            s_args = (ctrl._prm, ctrl.state)
+        n_ticks = round(duration_s / dt)
+        rec = np.full((len(RECORD_ROWS), n_ticks, self.n), np.nan) if record else self._empty3
+        sup_p, sup_x, sup_inp, sup_ev = self.supervisor.kernel_arrays()
+        started = self.t_s
+        events_before = len(self.supervisor.events)
+        done = 0
+        chunk = n_ticks if stop_when is None else max(1, round(check_every_s / dt))
+        next_check = chunk
+        while done < n_ticks:
+            if stop_when is not None and done >= next_check:
+                if stop_when():
+                    break
+                next_check += chunk
+            pp, pc, px, motor, sensor = patients.kernel_arrays(dt)
+            k, n_events = run_ticks(
+                min(n_ticks, next_check) - done, self.t_s, dt, kind,
+                pp, pc, px, motor, sensor, patients.noise_position, patients.noise_window,
+                *a_args, *s_args, sup_p, sup_x, sup_inp, sup_ev,
+                dev.info.torque_limit_nm, dev.info.encoder_step_rad,
+                self._cmd, self._xd, self._est, self._sent, self._tau, rec, done,
+            )  # fmt: skip
+            patients.consumed(k)
+            self.t_s += k * dt
+            done += k
+            self.supervisor.ticked(self.t_s, n_events)
+            patients.refill_noise()
+        dev.t_s = self.t_s
+        result = MovementResult(started_s=started, ended_s=self.t_s)
+        if record:
+            t = started + dt * np.arange(1, done + 1)
+            result.ticks = {"time_s": np.repeat(t[:, None], self.n, axis=1)}
+            result.ticks.update({name: rec[i, :done] for i, name in enumerate(RECORD_ROWS)})
+        result.patient = patients.end_trial()
+        if ctrl is not None:
+            result.controller = ctrl.end_trial()
+        result.events = self.supervisor.events[events_before:]
+        return result

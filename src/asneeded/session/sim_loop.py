@@ -1,0 +1,121 @@
+"""The compiled tick loop of a simulated session: device, controller and supervisor in one call.
+
+Per tick, for every unit (design.md, "Devices and safety"): the device's sample (the patient's
+sensed angle on the encoder's grid, and velocity), the controller's command (AAN, ST, or none:
+robot unpowered), the safety supervisor's filter, the actuator's torque limit, then the patient
+and robot advance one tick under the applied torque. The loop returns early on a tick that
+produced a supervisor event (so the runner logs it at once) and when the patients' pre-drawn noise
+window is used up; the runner then continues. Per-tick kernels are the same functions the
+per-tick Python classes use, so there is one implementation of each equation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from asneeded.control.pehlivan_aan import _aan_tick
+from asneeded.control.subject_triggered import FORCE as ST_FORCE
+from asneeded.control.subject_triggered import XD as ST_XD
+from asneeded.control.subject_triggered import _st_tick
+from asneeded.models.joint_patient import X_ANGLE as P_ANGLE
+from asneeded.models.joint_patient import X_SANG, X_SVEL, X_TAU, advance_one_tick
+from asneeded.session.supervisor import IN_CMD, IN_POS, IN_SAMPLE_T, IN_VEL, STATE, supervise_tick
+
+__all__ = ["CONTROLLER_AAN", "CONTROLLER_NONE", "CONTROLLER_ST", "RECORD_ROWS", "run_ticks"]
+
+CONTROLLER_NONE, CONTROLLER_AAN, CONTROLLER_ST = 0, 1, 2
+
+#: Rows of the per-tick record, one (ticks, units) plane each.
+RECORD_ROWS = (
+    "position_rad",  # what the device reported (encoder grid)
+    "velocity_rad_s",
+    "desired_rad",  # the controller's desired position (NaN when unpowered)
+    "command_nm",  # the controller's torque command
+    "applied_nm",  # what reached the joint (after the supervisor and the torque limit)
+    "estimated_nm",  # the AAN's Y θ̂ (Ĝ - F̂_p); the ST's wall reading of the patient's push
+    "supervisor_state",
+    "true_angle_rad",  # the simulated limb, without sensor noise or quantization
+    "voluntary_nm",  # the virtual patient's own torque
+)
+(R_POS, R_VEL, R_XD, R_CMD, R_APPLIED, R_EST, R_SUP, R_TRUE, R_VOL) = range(len(RECORD_ROWS))
+
+
+@njit(cache=True, error_model="numpy")
+def run_ticks(
+    n_ticks, t0, dt, kind,
+    pp, pc, px, motor, sensor, noise_pos, noise_window,
+    a_prm, a_st, a_theta, a_centers, a_width,
+    s_prm, s_st,
+    sup_p, sup_x, sup_inp, sup_ev,
+    torque_limit, encoder_step,
+    cmd, xd, est, sent, tau_buf,
+    rec, rec_offset,
+):  # fmt: skip
+    """Advance up to ``n_ticks`` ticks from clock ``t0`` (s); return (ticks done, events).
+
+    Stops after a tick with supervisor events, or when the noise window ends. ``rec`` is
+    (len(RECORD_ROWS), T, N) or empty; tick k is written at row ``rec_offset + k``.
+    """
+    n = px.shape[1]
+    recording = rec.shape[1] > 0
+    for k in range(n_ticks):
+        if noise_pos + k >= noise_window:
+            return k, 0
+        t = t0 + (k + 1) * dt
+        # the device's sample: the encoder reports multiples of its step
+        for j in range(n):
+            pos = np.round(px[X_SANG, j] / encoder_step) * encoder_step
+            sup_inp[IN_SAMPLE_T, j] = t
+            sup_inp[IN_POS, j] = pos
+            sup_inp[IN_VEL, j] = px[X_SVEL, j]
+        pos_row = sup_inp[IN_POS]
+        vel_row = sup_inp[IN_VEL]
+        if kind == CONTROLLER_AAN:
+            _aan_tick(a_prm, a_st, a_theta, a_centers, a_width, pos_row, vel_row, dt, cmd, xd, est)
+        elif kind == CONTROLLER_ST:
+            _st_tick(s_prm, s_st, pos_row, vel_row, dt, cmd)
+            for j in range(n):
+                xd[j] = s_st[ST_XD, j]
+                est[j] = s_st[ST_FORCE, j]
+        else:
+            for j in range(n):
+                cmd[j] = 0.0
+                xd[j] = np.nan
+                est[j] = 0.0
+        for j in range(n):
+            sup_inp[IN_CMD, j] = cmd[j]
+        n_events = supervise_tick(sup_p, sup_x, t, sup_inp, sent, sup_ev)
+        for j in range(n):
+            tau_buf[0, j] = min(max(sent[j], -torque_limit), torque_limit)  # the actuator's limit
+        advance_one_tick(
+            pp,
+            pc,
+            px,
+            tau_buf,
+            motor,
+            sensor,
+            noise_pos + k,
+            dt,
+            True,
+            rec[0, :0],
+            rec[0, :0],
+            rec[0, :0],
+            0,
+            n,
+        )
+        if recording:
+            r = rec_offset + k
+            for j in range(n):
+                rec[R_POS, r, j] = pos_row[j]
+                rec[R_VEL, r, j] = vel_row[j]
+                rec[R_XD, r, j] = xd[j]
+                rec[R_CMD, r, j] = cmd[j]
+                rec[R_APPLIED, r, j] = tau_buf[0, j]
+                rec[R_EST, r, j] = est[j]
+                rec[R_SUP, r, j] = sup_x[STATE, j]
+                rec[R_TRUE, r, j] = px[P_ANGLE, j]
+                rec[R_VOL, r, j] = px[X_TAU, j]
+        if n_events > 0:
+            return k + 1, n_events
+    return n_ticks, 0

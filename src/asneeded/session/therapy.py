@@ -1,0 +1,404 @@
+"""A therapy programme of simulated MAHI Exo-II sessions, recorded in the store.
+
+One session (Frullo et al. sect. 2.3) is, per DOF: range-of-motion calibration and the evaluation
+block (robot unpowered), then training with the AAN or ST controller until the DOF's share of the
+session budget runs out. The virtual patient's state and the controller's learned state carry
+from session to session through the store (patient attributes and trial controller states), so a
+programme can be continued later. Times are simulated time.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+import asneeded
+from asneeded._validation import ParameterError
+from asneeded.control.base import TrialSpec
+from asneeded.control.pehlivan_aan import AANController, AANParams
+from asneeded.control.subject_triggered import T_TRIG as ST_TRIG
+from asneeded.control.subject_triggered import TAU as ST_TAU
+from asneeded.control.subject_triggered import STController, STParams, SuccessFatiguePolicy
+from asneeded.devices.sim import SimDevice, mahi_info
+from asneeded.models.joint_patient import JointPatientParams, JointPatients, JointPatientState
+from asneeded.models.joint_presets import get_preset
+from asneeded.session.protocols import (
+    DOFS,
+    ProtocolParams,
+    evaluation_movements,
+    training_movements,
+)
+from asneeded.session.runner import MovementResult, SimRunner
+from asneeded.session.supervisor import SafetySupervisor, SupervisorLimits
+from asneeded.store import Store
+
+__all__ = ["SessionReport", "TherapyConfig", "run_programme", "run_session"]
+
+CONTROLLERS = ("aan", "st")
+
+
+@dataclass(frozen=True)
+class TherapyConfig:
+    """What to run (times in minutes and seconds as named).
+
+    Attributes:
+        controller: "aan" or "st".
+        dofs: which DOFs to train, of elbow, forearm, wrist-fe, wrist-rud.
+        protocol: session budget and blocks.
+        hold_s: time after the AAN's allotted time (or the ST's carry) before the next movement.
+        st_wait_s: how long the ST controller waits for the patient to trigger before the
+            movement counts as not initiated.
+        evaluation_s: duration of one unpowered evaluation movement.
+        record_ticks: keep every tick of every movement (a columnar file per trial).
+        velocity_limit_rad_s: the supervisor's velocity limit.
+    """
+
+    controller: str = "aan"
+    dofs: tuple[str, ...] = ("elbow",)
+    protocol: ProtocolParams = field(default_factory=ProtocolParams)
+    hold_s: float = 0.5
+    st_wait_s: float = 8.0
+    evaluation_s: float = 3.0
+    record_ticks: bool = True
+    velocity_limit_rad_s: float = 8.0
+
+    def __post_init__(self) -> None:
+        if self.controller not in CONTROLLERS:
+            raise ParameterError(
+                f"controller must be one of {CONTROLLERS}, got {self.controller!r}"
+            )
+        bad = [d for d in self.dofs if d not in DOFS]
+        if bad or not self.dofs:
+            raise ParameterError(f"dofs must be some of {', '.join(DOFS)}; got {list(self.dofs)}")
+        for name in ("hold_s", "st_wait_s", "evaluation_s", "velocity_limit_rad_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ParameterError(f"{name} must be > 0, got {v!r}")
+
+
+@dataclass
+class DofReport:
+    """One DOF of one session."""
+
+    dof: str
+    rom_deg: tuple[float, float]
+    repetitions: int = 0
+    completed: int = 0
+    mean_kd: float = math.nan  # N·m·s/deg, the paper's unit
+    final_t_end_s: float = math.nan
+    final_f_th_nm: float = math.nan
+    faults: int = 0
+
+
+@dataclass
+class SessionReport:
+    """What a session did, per DOF."""
+
+    session_id: int
+    number: int
+    dofs: list[DofReport]
+
+
+def _json_value(v: Any) -> Any:
+    if isinstance(v, np.ndarray):
+        v = v.item() if v.size == 1 else v.tolist()
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def _summary(res: MovementResult, extra: dict[str, Any]) -> dict[str, Any]:
+    out = {f"patient_{k}": _json_value(v[0]) for k, v in res.patient.items()}
+    out.update({f"controller_{k}": _json_value(v[0]) for k, v in res.controller.items()})
+    out.update({k: _json_value(v) for k, v in extra.items()})
+    out["faults"] = sum(1 for e in res.events if e.is_fault)
+    return out
+
+
+def _ticks(res: MovementResult) -> dict[str, np.ndarray] | None:
+    """Unit 0's tick columns; time in float64, the rest in float32 (sensor-level precision)."""
+    if not res.ticks:
+        return None
+    return {
+        k: np.asarray(v[:, 0], dtype=np.float64 if k == "time_s" else np.float32)
+        for k, v in res.ticks.items()
+    }
+
+
+class _Dof:
+    """Everything one DOF needs in a session."""
+
+    def __init__(
+        self,
+        dof: str,
+        params: JointPatientParams,
+        state: dict | None,
+        seed: int,
+        cfg: TherapyConfig,
+        ctrl_state: dict | None,
+    ) -> None:
+        self.dof = dof
+        if state is None:
+            self.patients = JointPatients(params, seed=seed)
+        else:
+            self.patients = JointPatients(params, state=JointPatientState.from_dict(state))
+        info = mahi_info(dof)
+        self.device = SimDevice(self.patients, info)
+        limits = SupervisorLimits(
+            info.position_min_rad,
+            info.position_max_rad,
+            cfg.velocity_limit_rad_s,
+            info.torque_limit_nm,
+        )
+        self.supervisor = SafetySupervisor(limits)
+        self.rom = (float(params.rom_min_rad[0]), float(params.rom_max_rad[0]))
+        if cfg.controller == "aan":
+            self.controller: AANController | STController = AANController(
+                AANParams.for_dof(dof), 1, *self.rom
+            )
+        else:
+            self.controller = STController(STParams())
+        if ctrl_state is not None:
+            self.controller.load_state_dict(ctrl_state)
+        self.runner = SimRunner(self.device, self.controller, self.supervisor)
+
+    def reset_if_faulted(self) -> bool:
+        """The simulated operator: after a latched fault, reset once the cause has cleared."""
+        if np.any(self.supervisor.state != 0):
+            try:
+                self.supervisor.reset()
+                return True
+            except RuntimeError:
+                return False
+        return False
+
+
+def _therapist_sets_thresholds(store: Store, patient_code: str, dofs: dict[str, _Dof]) -> None:
+    """ST: the therapist's session-by-session F_th, from the previous session's success rate
+    (movements the patient triggered) and the fatigue at its end (SuccessFatiguePolicy)."""
+    previous = [s for s in store.list_sessions(patient_code) if str(s.status) == "completed"]
+    if not previous:
+        return
+    detail = store.get_session(previous[-1].id)
+    for dof, d in dofs.items():
+        trials = [t.summary for t in detail.trials if t.dof == dof and t.kind == "training"]
+        if not trials or not isinstance(d.controller, STController):
+            continue
+        rate = np.array([np.mean([bool(t.get("completed")) for t in trials])])
+        fatigue = np.array([float(trials[-1].get("patient_fatigue") or 0.0)])
+        d.controller.end_session(SuccessFatiguePolicy(), rate, fatigue)
+
+
+def run_session(
+    store: Store,
+    patient_code: str,
+    cfg: TherapyConfig,
+    *,
+    number: int,
+    seed: int,
+    on_movement: Callable[[str, int], None] | None = None,
+) -> SessionReport:
+    """Run one session of the programme for a stored (virtual) patient; return its report."""
+    patient = store.get_patient(patient_code)
+    if patient.preset is None:
+        raise ParameterError(f"patient {patient_code} has no virtual-patient preset to simulate")
+    preset = get_preset(patient.preset)
+    states = (patient.attributes or {}).get("virtual_patient", {})
+    manifest = {
+        "software": {"package": "asneeded", "version": asneeded.__version__},
+        "device": {"kind": "sim-mahi-exo-ii", "rate_hz": 1000.0},
+        "controller": {"kind": cfg.controller},
+        "protocol": asdict(cfg.protocol),
+        "patient": {"preset": patient.preset},
+        "session_number": number,
+        "seed": seed,
+        "dofs": list(cfg.dofs),
+    }
+    dofs = {}
+    for k, dof in enumerate(cfg.dofs):
+        dofs[dof] = _Dof(
+            dof,
+            preset[dof],
+            states.get(dof),
+            seed * 16 + k,
+            cfg,
+            store.last_controller_state(patient_code, dof),
+        )
+    if cfg.controller == "st":
+        _therapist_sets_thresholds(store, patient_code, dofs)
+    manifest["supervisor"] = {d: x.supervisor.limits.to_dict() for d, x in dofs.items()}
+    if cfg.controller == "aan":
+        manifest["controller"]["params"] = {d: asdict(x.controller.params) for d, x in dofs.items()}
+    else:
+        manifest["controller"]["params"] = asdict(STParams())
+    session_id = store.start_session(patient_code, manifest)
+    index = 0
+    reports = []
+    p = cfg.protocol
+    per_dof_s = p.working_s / len(cfg.dofs)
+    try:
+        for dof, d in dofs.items():
+            rep = DofReport(dof, (math.degrees(d.rom[0]), math.degrees(d.rom[1])))
+            used = 0.0
+            lo, hi = d.rom
+            # range-of-motion calibration: to each comfortable extreme, robot unpowered
+            reached = []
+            for target, out in ((hi, True), (lo, False)):
+                spec = TrialSpec(d.patients.angle_rad, target, out, hi - lo)
+                res = d.runner.run_movement(
+                    spec, p.calibration_s, powered=False, record=cfg.record_ticks
+                )
+                angle = res.ticks["true_angle_rad"][:, 0] if res.ticks else d.patients.angle_rad
+                reached.append(float(np.max(angle) if out else np.min(angle)))
+                store.record_trial(
+                    session_id,
+                    index,
+                    dof=dof,
+                    kind="calibration",
+                    started_s=res.started_s,
+                    ended_s=res.ended_s,
+                    summary=_summary(res, {"target_rad": target}),
+                    controller_state=None,
+                    ticks=_ticks(res),
+                )
+                index += 1
+                used += p.calibration_s + p.inter_trial_s
+            rep.rom_deg = (math.degrees(reached[1]), math.degrees(reached[0]))
+            if reached[0] - reached[1] > 0.25 * (hi - lo):  # targets from the measured range
+                lo, hi = reached[1], reached[0]
+            0.5 * (lo + hi)
+            for mv in evaluation_movements(dof, lo, hi, p):
+                spec = TrialSpec(d.patients.angle_rad, mv.target_rad, mv.outward, hi - lo)
+                res = d.runner.run_movement(
+                    spec, cfg.evaluation_s, powered=False, record=cfg.record_ticks
+                )
+                store.record_trial(
+                    session_id,
+                    index,
+                    dof=dof,
+                    kind="evaluation",
+                    started_s=res.started_s,
+                    ended_s=res.ended_s,
+                    summary=_summary(res, {"target_rad": mv.target_rad}),
+                    controller_state=None,
+                    ticks=_ticks(res),
+                )
+                index += 1
+                used += cfg.evaluation_s + p.inter_trial_s
+            kds, triggered = [], []
+            for mv in training_movements(dof, lo, hi, p):
+                if isinstance(d.controller, AANController):
+                    duration = float(d.controller.t_end[0]) + cfg.hold_s
+                else:
+                    duration = cfg.st_wait_s + d.controller.params.t_st + cfg.hold_s
+                if used + duration > per_dof_s:
+                    break
+                if d.reset_if_faulted():
+                    store.record_event(
+                        session_id, d.runner.t_s, "supervisor", "operator reset", trial_index=index
+                    )
+                spec = TrialSpec(d.patients.angle_rad, mv.target_rad, mv.outward, hi - lo)
+                stop = None
+                if isinstance(d.controller, STController):
+                    ctrl = d.controller
+
+                    def stop(ctrl: STController = ctrl) -> bool:  # carried, then held a while
+                        carried = ctrl.state[ST_TAU] - ctrl.state[ST_TRIG] - ctrl.params.t_st
+                        return bool(np.all(carried >= cfg.hold_s))
+
+                res = d.runner.run_movement(spec, duration, record=cfg.record_ticks, stop_when=stop)
+                duration = res.ended_s - res.started_s
+                for e in res.events:
+                    store.record_event(
+                        session_id,
+                        e.time_s,
+                        e.kind.name.lower(),
+                        e.cause.name,
+                        {"message": e.message},
+                        trial_index=index,
+                    )
+                extra: dict[str, Any] = {"target_rad": mv.target_rad, "outward": mv.outward}
+                if isinstance(d.controller, AANController):
+                    kds.append(float(res.controller["kd"][0]))
+                    done = bool(res.patient["reached"][0])
+                else:
+                    done = bool(res.controller["triggered"][0])
+                    triggered.append(done)
+                extra["completed"] = done
+                store.record_trial(
+                    session_id,
+                    index,
+                    dof=dof,
+                    kind="training",
+                    started_s=res.started_s,
+                    ended_s=res.ended_s,
+                    summary=_summary(res, extra),
+                    controller_state=d.controller.state_dict(),
+                    ticks=_ticks(res),
+                )
+                index += 1
+                used += duration + p.inter_trial_s
+                rep.repetitions += 1
+                rep.completed += int(done)
+                rep.faults += sum(1 for e in res.events if e.is_fault)
+                if on_movement is not None:
+                    on_movement(dof, rep.repetitions)
+            if isinstance(d.controller, AANController):
+                rep.mean_kd = float(np.mean(kds)) * math.pi / 180 if kds else math.nan
+                rep.final_t_end_s = float(d.controller.t_end[0])
+            else:
+                rep.final_f_th_nm = float(d.controller.f_th[0])
+            reports.append(rep)
+    except BaseException:
+        store.end_session(session_id, status="aborted")
+        raise
+    # the patient rests until the next session; its model state carries over
+    new_states = dict(states)
+    for dof, d in dofs.items():
+        d.patients.end_session(rest_hours=48.0)
+        new_states[dof] = d.patients.state.to_dict()
+    store.update_attributes(patient_code, {"virtual_patient": new_states})
+    store.end_session(session_id)
+    return SessionReport(session_id, number, reports)
+
+
+def run_programme(
+    store: Store,
+    preset: str | None,
+    cfg: TherapyConfig,
+    *,
+    sessions: int,
+    seed: int = 0,
+    patient_code: str | None = None,
+    on_session: Callable[[SessionReport], None] | None = None,
+    on_movement: Callable[[str, int], None] | None = None,
+) -> list[SessionReport]:
+    """Run ``sessions`` sessions for a new patient of ``preset`` (or a stored patient)."""
+    if sessions < 1:
+        raise ParameterError(f"sessions must be >= 1, got {sessions}")
+    if patient_code is None:
+        if preset is None:
+            raise ParameterError("give a patient preset or a stored patient code")
+        get_preset(preset)  # a clear error for an unknown preset, before anything is stored
+        patient_code = store.new_patient(preset=preset)
+    done = len(store.list_sessions(patient_code))
+    reports = []
+    for k in range(sessions):
+        rep = run_session(
+            store,
+            patient_code,
+            cfg,
+            number=done + k + 1,
+            seed=seed + done + k,
+            on_movement=on_movement,
+        )
+        reports.append(rep)
+        if on_session is not None:
+            on_session(rep)
+    return reports

@@ -1,0 +1,217 @@
+"""The simulated session core: the fused tick loop, the supervisor in it, ST and AAN loops."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.signal import find_peaks, savgol_filter
+
+from asneeded.control.base import Observation, TrialSpec
+from asneeded.control.pehlivan_aan import AANController, AANParams
+from asneeded.control.subject_triggered import STController, STParams
+from asneeded.devices.sim import SimDevice, mahi_info
+from asneeded.models.joint_patient import JointPatients
+from asneeded.models.joint_presets import preset
+from asneeded.session.protocols import ProtocolParams
+from asneeded.session.runner import SimRunner
+from asneeded.session.supervisor import FaultCause, SafetySupervisor, SupervisorLimits
+from asneeded.session.therapy import TherapyConfig, run_programme
+from asneeded.store import Store
+
+
+def make(preset_name: str, controller: str | None, seed: int = 1, dof: str = "elbow"):
+    params = preset(preset_name)[dof]
+    patients = JointPatients(params, seed=seed)
+    info = mahi_info(dof)
+    device = SimDevice(patients, info)
+    sup = SafetySupervisor(
+        SupervisorLimits(info.position_min_rad, info.position_max_rad, 8.0, info.torque_limit_nm)
+    )
+    lo, hi = float(params.rom_min_rad[0]), float(params.rom_max_rad[0])
+    ctrl = None
+    if controller == "aan":
+        ctrl = AANController(AANParams.for_dof(dof), 1, lo, hi)
+    elif controller == "st":
+        ctrl = STController(STParams())
+    return SimRunner(device, ctrl, sup), lo, hi
+
+
+def speed_peaks(v: np.ndarray) -> int:
+    """Peaks of the speed profile (Savitzky-Golay smoothed over 0.1 s) above 5 % of its
+    maximum and standing out by 10 % of it: the sensor noise is not a peak."""
+    s = np.abs(savgol_filter(v, 101, 3))
+    peaks, _ = find_peaks(s, height=0.05 * s.max(), prominence=0.1 * s.max())
+    return len(peaks)
+
+
+def test_fused_loop_equals_the_per_tick_python_path():
+    """The compiled loop and the plain per-tick classes (device, controller, supervisor) give the
+    same ticks: one implementation of every equation, two ways of driving it."""
+    runner, lo, hi = make("isci-moderate", "aan", seed=4)
+    twin, _, _ = make("isci-moderate", "aan", seed=4)
+    spec = TrialSpec(runner.device.patients.angle_rad, hi, True, hi - lo)
+    res = runner.run_movement(spec, 1.5)
+
+    dev, ctrl, sup = twin.device, twin.controller, twin.supervisor
+    dev.patients.begin_trial(spec.target_rad)
+    ctrl.begin_trial(spec)
+    dt = dev.info.dt_s
+    applied = []
+    for k in range(res.ticks["time_s"].shape[0]):
+        sample = dev.read()
+        cmd = ctrl.step(Observation(k * dt, sample.position_rad, sample.velocity_rad_s, dt))
+        t = (k + 1) * dt
+        sent = sup.filter(t, t, sample.position_rad, sample.velocity_rad_s, cmd)
+        dev.command(sent)
+        dev.advance(dt)
+        applied.append(dev.applied_torque_nm[0])
+    np.testing.assert_allclose(res.ticks["applied_nm"][:, 0], applied, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        res.ticks["true_angle_rad"][-1, 0], dev.patients.angle_rad[0], rtol=1e-12
+    )
+
+
+def test_healthy_evaluation_movements_are_smoother_than_severe():
+    peaks = {}
+    for name in ("healthy", "isci-severe"):
+        runner, lo, hi = make(name, None, seed=2)
+        c = 0.5 * (lo + hi)
+        counts = []
+        for k in range(4):
+            target = hi if k % 2 == 0 else c
+            spec = TrialSpec(runner.device.patients.angle_rad, target, k % 2 == 0, hi - lo)
+            res = runner.run_movement(spec, 3.0, powered=False)
+            counts.append(speed_peaks(res.ticks["velocity_rad_s"][:, 0]))
+        peaks[name] = np.mean(counts)
+    assert peaks["healthy"] == 1  # one smooth movement
+    assert peaks["isci-severe"] >= peaks["healthy"] + 2
+
+
+def test_st_never_moves_before_threshold_and_reaches_every_target():
+    runner, lo, hi = make("isci-moderate", "st", seed=3)
+    ctrl = runner.controller
+    c = 0.5 * (lo + hi)
+    for k in range(6):
+        out = k % 2 == 0
+        target = hi if out else c
+        spec = TrialSpec(runner.device.patients.angle_rad, target, out, hi - lo)
+        res = runner.run_movement(spec, 8.0)
+        assert res.controller["triggered"][0], f"movement {k} was never triggered"
+        t_trig = res.controller["trigger_time_s"][0]
+        tick = np.arange(1, res.ticks["time_s"].shape[0] + 1) * 1e-3
+        before = tick < t_trig - 1e-9
+        xd = res.ticks["desired_rad"][:, 0]
+        assert np.all(xd[before] == spec.start_rad[0])  # the robot's plan stayed at the start
+        wall = ctrl.params.k_wall * (res.ticks["position_rad"][before, 0] - spec.start_rad[0])
+        assert np.all(wall * np.sign(target - spec.start_rad[0]) <= ctrl.f_th[0] + 1e-9)
+        final = res.ticks["true_angle_rad"][-1, 0]
+        assert abs(final - target) < np.radians(3), (k, np.degrees(final - target))
+
+
+def test_a_wrong_controller_is_stopped_by_the_supervisor():
+    """An AAN whose feedforward has been corrupted to push hard past the range: the supervisor
+    trips (position or saturation), fades the torque to zero and says why."""
+    runner, lo, hi = make("isci-moderate", "aan", seed=5)
+    wrong = AANController(AANParams.for_dof("elbow", gamma=0.0), 1, lo, hi)  # never unlearns
+    wrong.theta[:] = 5000.0  # N·m of "assistance" everywhere, in both directions
+    runner = SimRunner(runner.device, wrong, runner.supervisor)
+    spec = TrialSpec(runner.device.patients.angle_rad, hi, True, hi - lo)
+    res = runner.run_movement(spec, 2.0)
+    faults = [e for e in res.events if e.is_fault]
+    assert faults, [str(e) for e in res.events]
+    assert faults[0].cause in (
+        FaultCause.TORQUE_SATURATION,
+        FaultCause.POSITION_LIMIT,
+        FaultCause.VELOCITY_LIMIT,
+    )
+    applied = res.ticks["applied_nm"][:, 0]
+    t = res.ticks["time_s"][:, 0]
+    fade = runner.supervisor.limits.fade_time_s[0]
+    after = t >= faults[0].time_s + fade + 1e-9
+    assert after.any() and np.all(applied[after] == 0.0)
+    assert np.all(np.abs(applied) <= runner.device.info.torque_limit_nm)
+
+
+def test_programme_records_sessions_and_carries_state(tmp_path):
+    with Store(tmp_path / "s.db") as store:
+        cfg = TherapyConfig(
+            controller="aan", protocol=ProtocolParams(session_minutes=1.5, setup_minutes=0.1)
+        )
+        reps = run_programme(store, "isci-moderate", cfg, sessions=2, seed=1)
+        assert [r.number for r in reps] == [1, 2]
+        sessions = store.list_sessions()
+        assert [str(s.status) for s in sessions] == ["completed", "completed"]
+        detail = store.get_session(sessions[1].id)
+        kinds = [t.kind for t in detail.trials]
+        assert kinds.count("calibration") == 2 and kinds.count("evaluation") == 8
+        assert kinds.count("training") == reps[1].dofs[0].repetitions > 10
+        first_training = next(t for t in detail.trials if t.kind == "training")
+        ticks = store.load_ticks(sessions[1].id, first_training.index)
+        for column in (
+            "time_s",
+            "position_rad",
+            "desired_rad",
+            "command_nm",
+            "applied_nm",
+            "estimated_nm",
+            "supervisor_state",
+        ):
+            assert column in ticks
+        # the controller carried its gains: session 2 starts from session 1's last K_D
+        s1 = store.get_session(sessions[0].id)
+        last = [t for t in s1.trials if t.kind == "training"][-1]
+        assert first_training.summary["controller_kd"] == pytest.approx(
+            last.summary["controller_kd_next"]
+        )
+        assert "virtual_patient" in store.get_patient(sessions[0].patient_code).attributes
+        assert detail.manifest["controller"]["kind"] == "aan"
+
+
+def _cli(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
+    exe = Path(sys.executable).with_name("asneeded")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "asneeded"]
+    return subprocess.run(
+        [*cmd, *args], capture_output=True, text=True, env=env, timeout=600, check=False
+    )
+
+
+@pytest.mark.parametrize("controller", ["aan", "st"])
+def test_cli_runs_ten_sessions_and_lists_them(tmp_path, controller):
+    env = os.environ | {"ASNEEDED_STORE": str(tmp_path / "cli.db"), "COLUMNS": "150"}
+    proc = _cli(
+        "session",
+        "run",
+        "--patient-preset",
+        "isci-moderate",
+        "--controller",
+        controller,
+        "--dof",
+        "elbow",
+        "--sessions",
+        "10",
+        "--minutes",
+        "1.5",
+        "--seed",
+        "2",
+        "--no-ticks",
+        env=env,
+    )
+    assert proc.returncode == 0, proc.stderr
+    listed = json.loads(_cli("sessions", "list", "--json", env=env).stdout)
+    assert len(listed) == 10 and all(s["status"] == "completed" for s in listed)
+    assert {s["controller"] for s in listed} == {controller}
+    shown = json.loads(_cli("session", "show", str(listed[-1]["id"]), "--json", env=env).stdout)
+    elbow = shown["dofs"]["elbow"]
+    assert elbow["repetitions"] > 0
+    if controller == "aan":
+        assert elbow["final_t_end_s"] > 0 and elbow["mean_kd_nms_per_deg"] > 0
+    else:
+        assert elbow["final_f_th_nm"] > 0
+    bad = _cli("session", "run", "--patient-preset", "nobody", env=env)
+    assert bad.returncode == 2 and "preset" in bad.stderr
