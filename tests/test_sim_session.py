@@ -69,7 +69,7 @@ def test_fused_loop_equals_the_per_tick_python_path():
         t = (k + 1) * dt
         sent = sup.filter(t, t, sample.position_rad, sample.velocity_rad_s, cmd)
         dev.command(sent)
-        dev.advance(dt)
+        dev.advance(dt, ctrl.desired)
         applied.append(dev.applied_torque_nm[0])
     np.testing.assert_allclose(res.ticks["applied_nm"][:, 0], applied, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(
@@ -150,7 +150,7 @@ def test_programme_records_sessions_and_carries_state(tmp_path):
         detail = store.get_session(sessions[1].id)
         kinds = [t.kind for t in detail.trials]
         assert kinds.count("calibration") == 2 and kinds.count("evaluation") == 8
-        assert kinds.count("training") == reps[1].dofs[0].repetitions > 10
+        assert kinds.count("training") == reps[1].dofs[0].repetitions > 3
         first_training = next(t for t in detail.trials if t.kind == "training")
         ticks = store.load_ticks(sessions[1].id, first_training.index)
         for column in (

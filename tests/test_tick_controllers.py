@@ -155,28 +155,20 @@ def test_aan_estimate_converges_to_the_steady_patients_torque_profile():
 
 
 def test_aan_estimate_is_direction_dependent():
-    c = AANController(AANParams.for_dof("elbow", gamma=20.0), rom_min_rad=0.0, rom_max_rad=1.2)
-    x, v = 0.3, 0.0
-    for trial in range(20):
-        out = trial % 2 == 0
-        target = 0.9 if out else 0.3
-        spec = TrialSpec(x, target, out, 1.2)
-        c.begin_trial(spec)
-        # a patient who resists extension (negative velocity) only
-        x, v, _ = run_plant(
-            c,
-            spec,
-            c.t_end[0] + 0.5,
-            gravity=0.0,
-            x=x,
-            v=v,
-            patient=lambda x, v, t: 2.0 if v < -0.05 else 0.0,
-        )
-        c.end_trial()
-    m = c.params.n_rbf
-    mid = (c.centers[0] > 0.4) & (c.centers[0] < 0.8)  # where both movements are under way
-    up, down = c.theta[0, :m][mid], c.theta[0, m:][mid]
-    assert np.mean(down) < np.mean(up) - 1.0  # the negative-velocity set learned to push down
+    """Eq. 4-5 with the doubled RBF set: moving with negative velocity adapts only the
+    negative-velocity amplitudes, by θ' = -Γ⁻¹ φ(x) r, and only near where the joint is."""
+    p = AANParams.for_dof("elbow", gamma=20.0)
+    c = AANController(p, rom_min_rad=0.0, rom_max_rad=1.2)
+    c.begin_trial(TrialSpec(0.9, 0.3, False, 1.2))
+    m = p.n_rbf
+    for k in range(200):  # ahead of the slow start of the plan while moving down: r < 0
+        x = 0.9 - 0.3 * k * DT
+        c.step(Observation(k * DT, np.array([x]), np.array([-0.3]), DT))
+    up, down = c.theta[0, :m], c.theta[0, m:]
+    assert np.all(up == 0.0)  # the positive-velocity set never saw this movement
+    assert np.all(down >= 0.0) and down.max() > 0.05  # it learned to hold the joint back
+    near = np.argmin(np.abs(c.centers[0] - 0.87))
+    assert down[near] == down.max()  # most where the joint was
 
 
 def test_aan_state_round_trip_and_validation():

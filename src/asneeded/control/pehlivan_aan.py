@@ -20,7 +20,8 @@ Interpretations (documented, each a parameter):
   loop overshoot between its bounds (measured: the update gain ΔK_D,max/(r* - r_min) times the
   sensitivity of r_avg to K_D exceeds 2). It is kept in :data:`TABLE2` as printed; the defaults
   are ΔK_D,max = 0.2 K_D,in, the ratio of eq. 6 limited to ±``ratio_limit`` (1), and K_D within
-  [0, 4 K_D,in].
+  [0.1 K_D,in, 4 K_D,in] (a floor keeps some feedback: the trajectory is still tracked when the
+  feedforward has learned the patient).
 - CTR: while enabled, when the joint leads the desired trajectory by more than
   ``lead_tolerance_frac`` of the ROM, a quintic is re-planned from the current position and
   velocity to rest on the target at the reduced T_end, at most once per ``ctr_interval_s``. It is
@@ -81,7 +82,7 @@ class AANParams:
         kd_init: initial feedback gain K_D (Table 2: K_D,in).
         dkd_max: ΔK_D,max, the scale of the gain update (eq. 6). Default 0.2 K_D,in (see above).
         ratio_limit: bound on |(r_avg - r*)/(r* - r_min)| in eq. 6 (1; inf for the bare formula).
-        kd_min, kd_max: bounds on K_D. Default 0 and 4 × K_D,in (the paper prints none).
+        kd_min, kd_max: bounds on K_D. Table 2 defaults 0.1 and 4 × K_D,in (none printed).
         lambda_s: Λ of the sliding variable (eq. 3), 1/s. Default 10 /s: position errors weigh
             like velocity errors a tenth of a second later, a usual choice for 1 kHz joints.
         gamma: adaptation gain Γ⁻¹ of eq. 5, N·m per (rad/s) per s. Default 5.
@@ -182,6 +183,7 @@ class AANParams:
             r_star_frac=row["r_star_pct"] / 100,
             kd_init=kd,
             dkd_max=0.2 * kd,
+            kd_min=0.1 * kd,
             kd_max=4 * kd,
             t_end_init=row["t_in"],
         )
@@ -218,7 +220,7 @@ N_STATE = 23
 
 
 @njit(cache=True, error_model="numpy")
-def _aan_tick(prm, st, theta, centers, width, x, v, dt, out_torque, out_xd, out_ff):
+def _aan_tick(prm, st, theta, centers, width, x, v, dt, out_torque, out_desired, out_ff):
     """One tick for every unit: CTR, eq. 3, eq. 2/4, eq. 5 (in place on st and theta)."""
     lam, gamma, decay, r_min_frac = prm[0], prm[1], prm[2], prm[3]
     lead_tol_frac, ctr_red, ctr_interval, t_end_min = prm[4], prm[5], prm[6], prm[7]
@@ -273,7 +275,9 @@ def _aan_tick(prm, st, theta, centers, width, x, v, dt, out_torque, out_xd, out_
             for k in range(m2):
                 theta[j, k] -= theta[j, k] / decay * dt  # first-order decay below r_min
         out_torque[j] = ff - st[KD, j] * r  # eq. 2
-        out_xd[j] = xd
+        out_desired[0, j] = xd
+        out_desired[1, j] = vd
+        out_desired[2, j] = ad
         out_ff[j] = ff
         st[ERR_SUM, j] += abs(e)
         st[N_TICKS, j] += 1.0
@@ -312,7 +316,7 @@ class AANController:
         self.state[LEAD_OUT] = self.state[LEAD_IN] = 0.0
         self._spec: TrialSpec | None = None
         self.torque = np.zeros(self.n)
-        self.desired_rad = np.zeros(self.n)
+        self.desired = np.zeros((3, self.n))  # desired position, velocity, acceleration
         self.estimated_torque = np.zeros(self.n)
         p = params
         self._prm = np.array(
@@ -377,10 +381,15 @@ class AANController:
             v,
             float(obs.dt_s),
             self.torque,
-            self.desired_rad,
+            self.desired,
             self.estimated_torque,
         )
         return self.torque.copy()
+
+    @property
+    def desired_rad(self) -> NDArray[np.float64]:
+        """Desired position of the last tick, rad (the trajectory shown to the patient)."""
+        return self.desired[0].copy()
 
     @property
     def trial_time_s(self) -> NDArray[np.float64]:

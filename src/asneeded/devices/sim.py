@@ -86,10 +86,14 @@ class SimDevice:
         """Remove the motor torque."""
         self._torque = np.zeros(self.patients.n)
 
-    def advance(self, dt_s: float | None = None) -> None:
-        """Let simulated time pass by one tick under the commanded torque."""
+    def advance(self, dt_s: float | None = None, cursor: ArrayLike | None = None) -> None:
+        """Let simulated time pass by one tick under the commanded torque.
+
+        ``cursor``: the trajectory the display shows the patient this tick, (3, N) = position,
+        velocity, acceleration (see :meth:`JointPatients.step`); None when nothing is shown.
+        """
         dt = self._info.dt_s if dt_s is None else float(dt_s)
-        self.patients.step(self._torque, dt)
+        self.patients.step(self._torque, dt, cursor)
         self._applied = self._torque.copy()
         self.t_s += dt
 

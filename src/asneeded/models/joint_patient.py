@@ -81,6 +81,10 @@ DOFS = ("elbow", "forearm", "wrist-fe", "wrist-rud")
 #: Speed above which a tick counts as "moving" in the trial summary, rad/s (≈ 3°/s).
 MOVING_SPEED_RAD_S = 0.05
 
+#: How far ahead of a displayed trajectory (the AAN's ghost cursor) a patient aims, s: subjects
+#: were "motivated to be ahead of the nominal trajectory" (Frullo et al. sect. 2.4.1).
+CURSOR_LEAD_S = 0.1
+
 # Noise streams: each patient owns a stream of generators seeded by (seed, block); a block covers
 # _GEN_BLOCK ticks, so a restored patient rejoins its stream by regenerating one block at most.
 _GEN_BLOCK = 16384
@@ -835,15 +839,32 @@ def _trial_constants(p, x, dt, c):
 
 @njit(cache=True, error_model="numpy", nogil=True)
 def _advance_block(
-    p, c, x, tau_robot, motor, sensor, noise_pos, dt, sensed, out_angle, out_vel, out_tau, j0, j1
+    p,
+    c,
+    x,
+    tau_robot,
+    motor,
+    sensor,
+    noise_pos,
+    dt,
+    sensed,
+    out_angle,
+    out_vel,
+    out_tau,
+    cursor,
+    j0,
+    j1,
 ):
     """Advance patients j0 … j1−1 (columns of ``x``) by ``tau_robot.shape[0]`` ticks of dt s.
 
     ``tau_robot`` is time-major (ticks, 1 or N): one column is shared by every patient.
     ``motor[j, noise_pos + t]`` and ``sensor[j, noise_pos + t]`` hold patient j's noise for
     tick t. Outputs of shape (0, 0) are not recorded; ``sensed`` chooses the reported (noisy) or
-    the true angle and velocity. A block is small (``_BLOCK``) so that its parameters and state
-    stay in the L1 cache while its independent patients fill the pipeline.
+    the true angle and velocity. ``cursor`` (3, N): a displayed trajectory (position, velocity,
+    acceleration per patient; NaN where none is shown) the patient follows instead of planning
+    its own submovements, for one-tick calls; shape (3, 0) when nothing is displayed. A block is
+    small (``_BLOCK``) so that its parameters and state stay in the L1 cache while its
+    independent patients fill the pipeline.
     """
     n_ticks = tau_robot.shape[0]
     shared = tau_robot.shape[1] == 1
@@ -867,7 +888,8 @@ def _advance_block(
                 a0, aa, b0, ba = x[X_A0, j], x[X_AAMP, j], x[X_B0, j], x[X_BAMP, j]
                 pa, va, ja, ka = min_jerk((tt - a0) * invd)
                 pb, vb, jb, kb = min_jerk((tt - b0) * invd)
-                if tt >= x[X_NEXT, j]:
+                tracking = cursor.shape[1] > 0 and np.isfinite(cursor[0, j])
+                if tt >= x[X_NEXT, j] and not tracking:
                     # launch decision from the current state: what the active submovements
                     # still add, and how far the target remains beyond that
                     rem = tgt - (th + aa * (1.0 - pa) + ba * (1.0 - pb))
@@ -880,10 +902,22 @@ def _advance_block(
                         if ba * x[X_PUSH, j] < 0.0:  # new direction: old push released
                             x[X_PUSH, j] = 0.0
                     x[X_NEXT, j] = tt + c[C_PHID, j]
-                plan = x[X_ANCHOR, j] + aa * pa + ba * pb  # superposed submovements
-                plan_v = (aa * va + ba * vb) * invd
-                plan_a = (aa * ja + ba * jb) * c[C_INVD2, j]
-                plan_j = (aa * ka + ba * kb) * c[C_INVD2, j] * invd
+                if tracking:
+                    # a trajectory is displayed (the AAN's ghost cursor, Frullo et al. sect.
+                    # 2.4.1): the patient follows it, aiming CURSOR_LEAD_S ahead of it
+                    cv, ca = cursor[1, j], cursor[2, j]
+                    plan = cursor[0, j] + CURSOR_LEAD_S * cv
+                    plan_v = cv + CURSOR_LEAD_S * ca
+                    plan_a = ca
+                    plan_j = 0.0
+                    ba = tgt - x[X_START, j]  # the movement's direction
+                    if x[X_NSUB, j] == 0.0:
+                        x[X_NSUB, j] = 1.0
+                else:
+                    plan = x[X_ANCHOR, j] + aa * pa + ba * pb  # superposed submovements
+                    plan_v = (aa * va + ba * vb) * invd
+                    plan_a = (aa * ja + ba * jb) * c[C_INVD2, j]
+                    plan_j = (aa * ka + ba * kb) * c[C_INVD2, j] * invd
                 # --- muscles: inverse dynamics of the plan + PD, saturated, scaled by effort --
                 rest, lo, hi = p[P_REST, j], p[P_RMIN, j], p[P_RMAX, j]
                 k_now = p[P_K, j] + (0.0 if lo <= plan <= hi else p[P_KEND, j])
@@ -928,9 +962,12 @@ def _advance_block(
                 u += (p[P_SIG0, j] + p[P_SIGC, j] * abs(u)) * nz
                 u = min(max(u, -c[C_SNEG, j]), c[C_SPOS, j])  # strength by direction
                 cmd = x[X_EFFORT, j] * u
-                window = (0.0 < (tt - a0) * invd < 1.0 and aa != 0.0) or (
-                    0.0 < (tt - b0) * invd < 1.0 and ba != 0.0
-                )
+                if tracking:
+                    window = abs(plan_v) > 1e-9  # while the cursor moves
+                else:
+                    window = (0.0 < (tt - a0) * invd < 1.0 and aa != 0.0) or (
+                        0.0 < (tt - b0) * invd < 1.0 and ba != 0.0
+                    )
                 if window:  # how far the limb trails the plan (the error behind slacking)
                     lag = max(err if ba > 0.0 else -err, 0.0)
                     x[X_LAG2, j] += lag * lag * dt
@@ -985,20 +1022,20 @@ advance_one_tick = _advance_block  # public name for the fused session loop (one
 
 @njit(cache=True, error_model="numpy", nogil=True)
 def _advance_kernel(
-    p, c, x, tau_robot, motor, sensor, noise_pos, dt, sensed, out_angle, out_vel, out_tau
+    p, c, x, tau_robot, motor, sensor, noise_pos, dt, sensed, out_angle, out_vel, out_tau, cursor
 ):
     """Advance every patient, one block of ``_BLOCK`` patients after the other."""
     n = p.shape[1]
     for j0 in range(0, n, _BLOCK):
         _advance_block(
             p, c, x, tau_robot, motor, sensor, noise_pos, dt, sensed,
-            out_angle, out_vel, out_tau, j0, min(n, j0 + _BLOCK),
+            out_angle, out_vel, out_tau, cursor, j0, min(n, j0 + _BLOCK),
         )  # fmt: skip
 
 
 @njit(cache=True, error_model="numpy", nogil=True, parallel=True)
 def _advance_kernel_parallel(
-    p, c, x, tau_robot, motor, sensor, noise_pos, dt, sensed, out_angle, out_vel, out_tau
+    p, c, x, tau_robot, motor, sensor, noise_pos, dt, sensed, out_angle, out_vel, out_tau, cursor
 ):
     """:func:`_advance_kernel` with the blocks spread over the CPU cores."""
     n = p.shape[1]
@@ -1007,7 +1044,7 @@ def _advance_kernel_parallel(
         j0 = b * _BLOCK
         _advance_block(
             p, c, x, tau_robot, motor, sensor, noise_pos, dt, sensed,
-            out_angle, out_vel, out_tau, j0, min(n, j0 + _BLOCK),
+            out_angle, out_vel, out_tau, cursor, j0, min(n, j0 + _BLOCK),
         )  # fmt: skip
 
 
@@ -1290,6 +1327,7 @@ class JointPatients:
         self._const = np.empty((_N_CONST, n))
         self._dt = math.nan
         self._no_out = np.empty((0, 0))
+        self._no_cursor = np.empty((3, 0))
 
     # ---- inspection ---------------------------------------------------------------------------
 
@@ -1414,7 +1452,14 @@ class JointPatients:
         _trial_constants(p._packed, self.state.x, float(dt_s), self._const)
         self._dt = dt_s
 
-    def _run(self, tau: NDArray[np.float64], dt_s: float, sensed: bool, outs: tuple) -> None:
+    def _run(
+        self,
+        tau: NDArray[np.float64],
+        dt_s: float,
+        sensed: bool,
+        outs: tuple,
+        cursor: NDArray[np.float64] | None = None,
+    ) -> None:
         """Advance len(tau) ticks, in compiled calls of at most one noise window each."""
         self._prepare(dt_s)
         noise, state, p = self._noise, self.state, self.params._packed
@@ -1438,6 +1483,7 @@ class JointPatients:
                 dt_s,
                 sensed,
                 *o,
+                self._no_cursor if cursor is None else cursor,
             )
             noise.pos += take
             state.tick += take
@@ -1477,9 +1523,15 @@ class JointPatients:
             self._noise.refill()
 
     def step(
-        self, robot_torque_nm: ArrayLike, dt_s: float = 0.001
+        self,
+        robot_torque_nm: ArrayLike,
+        dt_s: float = 0.001,
+        cursor: ArrayLike | None = None,
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Advance every patient one tick under the robot's torque (N·m, scalar or one each).
+
+        ``cursor``: a displayed trajectory to follow this tick, shape (3, N) = (position rad,
+        velocity rad/s, acceleration rad/s²) per patient, NaN where none is shown.
 
         Returns the reported (sensor-noisy) angle (rad) and velocity (rad/s) after the tick.
         """
@@ -1492,7 +1544,12 @@ class JointPatients:
             raise ParameterError(f"robot_torque_nm must be a scalar or ({self.n},) values")
         if not np.all(np.isfinite(tau)):
             raise ParameterError("robot_torque_nm must be finite")
-        self._run(tau, dt_s, True, (self._no_out, self._no_out, self._no_out))
+        cur = None
+        if cursor is not None:
+            cur = np.ascontiguousarray(np.asarray(cursor, dtype=np.float64))
+            if cur.shape != (3, self.n):
+                raise ParameterError(f"cursor must have shape (3, {self.n}), got {cur.shape}")
+        self._run(tau, dt_s, True, (self._no_out, self._no_out, self._no_out), cur)
         return self.state.sensed_angle.copy(), self.state.sensed_velocity.copy()
 
     def step_many(

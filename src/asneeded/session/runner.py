@@ -63,7 +63,8 @@ class SimRunner:
         self.supervisor = supervisor
         self.t_s = 0.0
         self._cmd = np.zeros(n)
-        self._xd = np.zeros(n)
+        self._desired = np.zeros((3, n))
+        self._no_cursor = np.zeros((3, 0))
         self._est = np.zeros(n)
         self._sent = np.zeros(n)
         self._tau = np.zeros((1, n))
@@ -129,7 +130,8 @@ class SimRunner:
                 pp, pc, px, motor, sensor, patients.noise_position, patients.noise_window,
                 *a_args, *s_args, sup_p, sup_x, sup_inp, sup_ev,
                 dev.info.torque_limit_nm, dev.info.encoder_step_rad,
-                self._cmd, self._xd, self._est, self._sent, self._tau, rec, done,
+                self._cmd, self._desired, self._est, self._sent, self._tau, self._no_cursor,
+                rec, done,
             )  # fmt: skip
             patients.consumed(k)
             self.t_s += k * dt

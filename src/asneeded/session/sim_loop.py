@@ -49,7 +49,7 @@ def run_ticks(
     s_prm, s_st,
     sup_p, sup_x, sup_inp, sup_ev,
     torque_limit, encoder_step,
-    cmd, xd, est, sent, tau_buf,
+    cmd, desired, est, sent, tau_buf, no_cursor,
     rec, rec_offset,
 ):  # fmt: skip
     """Advance up to ``n_ticks`` ticks from clock ``t0`` (s); return (ticks done, events).
@@ -72,44 +72,38 @@ def run_ticks(
         pos_row = sup_inp[IN_POS]
         vel_row = sup_inp[IN_VEL]
         if kind == CONTROLLER_AAN:
-            _aan_tick(a_prm, a_st, a_theta, a_centers, a_width, pos_row, vel_row, dt, cmd, xd, est)
+            _aan_tick(
+                a_prm, a_st, a_theta, a_centers, a_width, pos_row, vel_row, dt, cmd, desired, est
+            )
         elif kind == CONTROLLER_ST:
             _st_tick(s_prm, s_st, pos_row, vel_row, dt, cmd)
             for j in range(n):
-                xd[j] = s_st[ST_XD, j]
+                desired[0, j] = s_st[ST_XD, j]
                 est[j] = s_st[ST_FORCE, j]
         else:
             for j in range(n):
                 cmd[j] = 0.0
-                xd[j] = np.nan
+                desired[0, j] = np.nan
                 est[j] = 0.0
         for j in range(n):
             sup_inp[IN_CMD, j] = cmd[j]
         n_events = supervise_tick(sup_p, sup_x, t, sup_inp, sent, sup_ev)
         for j in range(n):
             tau_buf[0, j] = min(max(sent[j], -torque_limit), torque_limit)  # the actuator's limit
+        # the AAN shows its desired trajectory (the ghost cursor) and the patient follows it;
+        # with ST or the robot unpowered the patient moves to the target by its own plan
+        cursor = desired if kind == CONTROLLER_AAN else no_cursor
+        empty = rec[0, :0]
         advance_one_tick(
-            pp,
-            pc,
-            px,
-            tau_buf,
-            motor,
-            sensor,
-            noise_pos + k,
-            dt,
-            True,
-            rec[0, :0],
-            rec[0, :0],
-            rec[0, :0],
-            0,
-            n,
-        )
+            pp, pc, px, tau_buf, motor, sensor, noise_pos + k, dt, True, empty, empty, empty,
+            cursor, 0, n,
+        )  # fmt: skip
         if recording:
             r = rec_offset + k
             for j in range(n):
                 rec[R_POS, r, j] = pos_row[j]
                 rec[R_VEL, r, j] = vel_row[j]
-                rec[R_XD, r, j] = xd[j]
+                rec[R_XD, r, j] = desired[0, j]
                 rec[R_CMD, r, j] = cmd[j]
                 rec[R_APPLIED, r, j] = tau_buf[0, j]
                 rec[R_EST, r, j] = est[j]
