@@ -85,6 +85,14 @@ MOVING_SPEED_RAD_S = 0.05
 #: were "motivated to be ahead of the nominal trajectory" (Frullo et al. sect. 2.4.1).
 CURSOR_LEAD_S = 0.1
 
+#: A fully recovered patient's speed limit when following a displayed trajectory, rad/s (peak
+#: joint speeds of comfortable point-to-point arm movements are of the order of 2-4 rad/s); a
+#: patient with a fraction of its recovered strength in a direction has that fraction of it.
+CURSOR_SPEED_RAD_S = 3.0
+
+#: How quickly the patient's aim closes on the cursor (time constant), s.
+CURSOR_TRACK_S = 0.05
+
 # Noise streams: each patient owns a stream of generators seeded by (seed, block); a block covers
 # _GEN_BLOCK ticks, so a restored patient rejoins its stream by regenerating one block at most.
 _GEN_BLOCK = 16384
@@ -889,7 +897,7 @@ def _advance_block(
                 pa, va, ja, ka = min_jerk((tt - a0) * invd)
                 pb, vb, jb, kb = min_jerk((tt - b0) * invd)
                 tracking = cursor.shape[1] > 0 and np.isfinite(cursor[0, j])
-                if tt >= x[X_NEXT, j] and not tracking:
+                if tt >= x[X_NEXT, j]:
                     # launch decision from the current state: what the active submovements
                     # still add, and how far the target remains beyond that
                     rem = tgt - (th + aa * (1.0 - pa) + ba * (1.0 - pb))
@@ -902,22 +910,32 @@ def _advance_block(
                         if ba * x[X_PUSH, j] < 0.0:  # new direction: old push released
                             x[X_PUSH, j] = 0.0
                     x[X_NEXT, j] = tt + c[C_PHID, j]
+                plan = x[X_ANCHOR, j] + aa * pa + ba * pb  # superposed submovements
+                plan_v = (aa * va + ba * vb) * invd
+                plan_a = (aa * ja + ba * jb) * c[C_INVD2, j]
+                plan_j = (aa * ka + ba * kb) * c[C_INVD2, j] * invd
                 if tracking:
                     # a trajectory is displayed (the AAN's ghost cursor, Frullo et al. sect.
-                    # 2.4.1): the patient follows it, aiming CURSOR_LEAD_S ahead of it
+                    # 2.4.1) and the patient is motivated to be ahead of it: it aims
+                    # CURSOR_LEAD_S ahead of the cursor, no faster than its speed limit (which
+                    # grows with its strength in that direction, i.e. with recovery, and falls
+                    # with fatigue), unless its own plan is further along already
                     cv, ca = cursor[1, j], cursor[2, j]
-                    plan = cursor[0, j] + CURSOR_LEAD_S * cv
-                    plan_v = cv + CURSOR_LEAD_S * ca
-                    plan_a = ca
-                    plan_j = 0.0
-                    ba = tgt - x[X_START, j]  # the movement's direction
-                    if x[X_NSUB, j] == 0.0:
-                        x[X_NSUB, j] = 1.0
-                else:
-                    plan = x[X_ANCHOR, j] + aa * pa + ba * pb  # superposed submovements
-                    plan_v = (aa * va + ba * vb) * invd
-                    plan_a = (aa * ja + ba * jb) * c[C_INVD2, j]
-                    plan_j = (aa * ka + ba * kb) * c[C_INVD2, j] * invd
+                    aim = cursor[0, j] + CURSOR_LEAD_S * cv
+                    prev = x[X_PLAN, j]
+                    want = cv + CURSOR_LEAD_S * ca + (aim - prev) / CURSOR_TRACK_S
+                    if want >= 0.0:
+                        vmax = CURSOR_SPEED_RAD_S * c[C_SPOS, j] / p[P_SPOS1, j]
+                    else:
+                        vmax = CURSOR_SPEED_RAD_S * c[C_SNEG, j] / p[P_SNEG1, j]
+                    cur_v = min(max(want, -vmax), vmax)
+                    cur = prev + cur_v * dt
+                    direction = 1.0 if tgt >= x[X_START, j] else -1.0
+                    if (cur - plan) * direction > 0.0:  # the cursor is further along
+                        plan, plan_v, plan_j = cur, cur_v, 0.0
+                        plan_a = ca if cur_v == want else 0.0
+                        if ba == 0.0:
+                            ba = tgt - x[X_START, j]  # the movement's direction
                 # --- muscles: inverse dynamics of the plan + PD, saturated, scaled by effort --
                 rest, lo, hi = p[P_REST, j], p[P_RMIN, j], p[P_RMAX, j]
                 k_now = p[P_K, j] + (0.0 if lo <= plan <= hi else p[P_KEND, j])
@@ -962,12 +980,11 @@ def _advance_block(
                 u += (p[P_SIG0, j] + p[P_SIGC, j] * abs(u)) * nz
                 u = min(max(u, -c[C_SNEG, j]), c[C_SPOS, j])  # strength by direction
                 cmd = x[X_EFFORT, j] * u
+                window = (0.0 < (tt - a0) * invd < 1.0 and aa != 0.0) or (
+                    0.0 < (tt - b0) * invd < 1.0 and ba != 0.0
+                )
                 if tracking:
-                    window = abs(plan_v) > 1e-9  # while the cursor moves
-                else:
-                    window = (0.0 < (tt - a0) * invd < 1.0 and aa != 0.0) or (
-                        0.0 < (tt - b0) * invd < 1.0 and ba != 0.0
-                    )
+                    window = window or abs(plan_v) > 1e-9  # while the cursor moves
                 if window:  # how far the limb trails the plan (the error behind slacking)
                     lag = max(err if ba > 0.0 else -err, 0.0)
                     x[X_LAG2, j] += lag * lag * dt
