@@ -13,8 +13,11 @@ a movement with none.
 Interpretations (documented, each a parameter):
 - Eq. 6's direction. The printed formula raises K_D when r_avg > r*; the sentence after it says the
   opposite. The formula is the assist-as-needed direction and is implemented (design.md).
-- r_avg, r*, r_min are position errors |x - x_d| (rad); r* and r_min are fractions of the range of
-  motion (Table 2 gives them in % of it). The decay of eq. 5 applies while |x - x_d| < r_min.
+- r_avg, r*, r_min are position errors (rad); r* and r_min are fractions of the range of motion
+  (Table 2 gives them in % of it). r_avg averages the *lag* behind x_d, max(-(x - x_d)·direction,
+  0): a patient ahead of the trajectory needs no more assistance (with CTR on the paper notes a
+  lead-type error cannot occur; between two recalculations it can here, and counting it as error
+  would raise K_D for the patients who lead). The decay of eq. 5 applies while |x - x_d| < r_min.
 - Table 2's "K_D,max" column is ambiguous: for wrist FE and RUD it is below the initial gain, so
   it is no upper bound, and read as ΔK_D,max (the scale of eq. 6) it makes the trial-to-trial gain
   loop overshoot between its bounds (measured: the update gain ΔK_D,max/(r* - r_min) times the
@@ -279,7 +282,7 @@ def _aan_tick(prm, st, theta, centers, width, x, v, dt, out_torque, out_desired,
         out_desired[1, j] = vd
         out_desired[2, j] = ad
         out_ff[j] = ff
-        st[ERR_SUM, j] += abs(e)
+        st[ERR_SUM, j] += max(-e * direction, 0.0)  # lag behind x_d (see r_avg above)
         st[N_TICKS, j] += 1.0
 
 

@@ -272,7 +272,6 @@ def run_session(
             rep.rom_deg = (math.degrees(reached[1]), math.degrees(reached[0]))
             if reached[0] - reached[1] > 0.25 * (hi - lo):  # targets from the measured range
                 lo, hi = reached[1], reached[0]
-            0.5 * (lo + hi)
             for mv in evaluation_movements(dof, lo, hi, p):
                 spec = TrialSpec(d.patients.angle_rad, mv.target_rad, mv.outward, hi - lo)
                 res = d.runner.run_movement(
