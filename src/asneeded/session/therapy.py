@@ -179,6 +179,35 @@ class _Dof:
         return False
 
 
+def _unpowered(
+    store: Store,
+    session_id: int,
+    index: int,
+    d: _Dof,
+    cfg: TherapyConfig,
+    kind: str,
+    target: float,
+    outward: bool,
+    duration_s: float,
+    rom: float,
+) -> MovementResult:
+    """One movement with the robot unpowered (calibration, evaluation), recorded as a trial."""
+    spec = TrialSpec(d.patients.angle_rad, target, outward, rom)
+    res = d.runner.run_movement(spec, duration_s, powered=False, record=cfg.record_ticks)
+    store.record_trial(
+        session_id,
+        index,
+        dof=d.dof,
+        kind=kind,
+        started_s=res.started_s,
+        ended_s=res.ended_s,
+        summary=_summary(res, {"target_rad": target}),
+        controller_state=None,
+        ticks=_ticks(res),
+    )
+    return res
+
+
 def _therapist_sets_thresholds(store: Store, patient_code: str, dofs: dict[str, _Dof]) -> None:
     """ST: the therapist's session-by-session F_th, from the previous session's success rate
     (movements the patient triggered) and the fatigue at its end (SuccessFatiguePolicy)."""
@@ -250,43 +279,37 @@ def run_session(
             # range-of-motion calibration: to each comfortable extreme, robot unpowered
             reached = []
             for target, out in ((hi, True), (lo, False)):
-                spec = TrialSpec(d.patients.angle_rad, target, out, hi - lo)
-                res = d.runner.run_movement(
-                    spec, p.calibration_s, powered=False, record=cfg.record_ticks
+                res = _unpowered(
+                    store,
+                    session_id,
+                    index,
+                    d,
+                    cfg,
+                    "calibration",
+                    target,
+                    out,
+                    p.calibration_s,
+                    hi - lo,
                 )
                 angle = res.ticks["true_angle_rad"][:, 0] if res.ticks else d.patients.angle_rad
                 reached.append(float(np.max(angle) if out else np.min(angle)))
-                store.record_trial(
-                    session_id,
-                    index,
-                    dof=dof,
-                    kind="calibration",
-                    started_s=res.started_s,
-                    ended_s=res.ended_s,
-                    summary=_summary(res, {"target_rad": target}),
-                    controller_state=None,
-                    ticks=_ticks(res),
-                )
                 index += 1
                 used += p.calibration_s + p.inter_trial_s
             rep.rom_deg = (math.degrees(reached[1]), math.degrees(reached[0]))
             if reached[0] - reached[1] > 0.25 * (hi - lo):  # targets from the measured range
                 lo, hi = reached[1], reached[0]
             for mv in evaluation_movements(dof, lo, hi, p):
-                spec = TrialSpec(d.patients.angle_rad, mv.target_rad, mv.outward, hi - lo)
-                res = d.runner.run_movement(
-                    spec, cfg.evaluation_s, powered=False, record=cfg.record_ticks
-                )
-                store.record_trial(
+                _unpowered(
+                    store,
                     session_id,
                     index,
-                    dof=dof,
-                    kind="evaluation",
-                    started_s=res.started_s,
-                    ended_s=res.ended_s,
-                    summary=_summary(res, {"target_rad": mv.target_rad}),
-                    controller_state=None,
-                    ticks=_ticks(res),
+                    d,
+                    cfg,
+                    "evaluation",
+                    mv.target_rad,
+                    mv.outward,
+                    cfg.evaluation_s,
+                    hi - lo,
                 )
                 index += 1
                 used += cfg.evaluation_s + p.inter_trial_s
