@@ -226,3 +226,20 @@ def test_st_threshold_policies():
     np.testing.assert_allclose(c.f_th, [1.2, 1.0, 0.8])
     with pytest.raises(ParameterError, match="f_th_init"):
         STParams(f_th_init=0.0)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    x=st.floats(-3.0, 4.0), v=st.floats(-2, 2), n_rbf=st.integers(1, 12), width=st.floats(0.3, 2.0)
+)
+def test_aan_rbf_recurrence_equals_direct_gaussians(x, v, n_rbf, width):
+    """The kernel's recurrence gives Y(x, ẋ) θ̂ of eq. 4 with directly computed Gaussians."""
+    p = AANParams.for_dof("elbow", n_rbf=n_rbf, rbf_width_frac=width, gamma=0.0)
+    c = AANController(p, rom_min_rad=0.0, rom_max_rad=1.2)
+    rng = np.random.default_rng(n_rbf)
+    c.theta[:] = rng.normal(size=c.theta.shape)
+    c.begin_trial(TrialSpec(0.3, 0.9, True, 1.2))
+    c.step(Observation(0.0, np.array([x]), np.array([v]), DT))
+    phi = np.exp(-0.5 * ((x - c.centers[0]) / c.width[0]) ** 2)
+    half = c.theta[0, :n_rbf] if v >= 0 else c.theta[0, n_rbf:]
+    assert c.estimated_torque[0] == pytest.approx(float(phi @ half), rel=1e-10, abs=1e-12)

@@ -269,11 +269,20 @@ def _aan_tick(prm, st, theta, centers, width, x, v, dt, out_torque, out_desired,
         # Y(x, ẋ) θ̂ with the direction-dependent half of the RBFs (eq. 4)
         off = 0 if v[j] >= 0.0 else m
         ff = 0.0
-        for k in range(m):
-            dz = (x[j] - centers[j, k]) / width[j]
-            phi = np.exp(-0.5 * dz * dz)
-            ff += phi * theta[j, off + k]
-            theta[j, off + k] -= gamma * phi * r * dt  # eq. 5
+        # Gaussians on evenly spaced centers by recurrence (three exponentials, not m):
+        # φ_k = exp(-½ (z0 - k q)²), φ_{k+1} = φ_k ρ_k, ρ_k = exp(q z0 - (k + ½) q²),
+        # ρ_{k+1} = ρ_k g with g = exp(-q²)
+        z0 = (x[j] - centers[j, 0]) / width[j]
+        if abs(z0) < 60.0 + m:  # beyond, every φ underflows to 0 and nothing is learned
+            q = (centers[j, 1] - centers[j, 0]) / width[j] if m > 1 else 0.0
+            phi = np.exp(-0.5 * z0 * z0)
+            rho = np.exp(q * z0 - 0.5 * q * q)
+            g = np.exp(-q * q)
+            for k in range(m):
+                ff += phi * theta[j, off + k]
+                theta[j, off + k] -= gamma * phi * r * dt  # eq. 5
+                phi *= rho
+                rho *= g
         if abs(e) < r_min_frac * rom:
             for k in range(m2):
                 theta[j, k] -= theta[j, k] / decay * dt  # first-order decay below r_min
