@@ -41,7 +41,7 @@ RECORD_ROWS = (
 (R_POS, R_VEL, R_XD, R_CMD, R_APPLIED, R_EST, R_SUP, R_TRUE, R_VOL) = range(len(RECORD_ROWS))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def run_ticks(
     n_ticks, t0, dt, kind,
     pp, pc, px, motor, sensor, noise_pos, noise_window,
@@ -59,13 +59,15 @@ def run_ticks(
     """
     n = px.shape[1]
     recording = rec.shape[1] > 0
+    per_count = 1.0 / encoder_step
+    cmd_row = sup_inp[IN_CMD]  # the controllers write their command straight into it
     for k in range(n_ticks):
         if noise_pos + k >= noise_window:
             return k, 0
         t = t0 + (k + 1) * dt
         # the device's sample: the encoder reports multiples of its step
         for j in range(n):
-            pos = np.round(px[X_SANG, j] / encoder_step) * encoder_step
+            pos = np.round(px[X_SANG, j] * per_count) * encoder_step
             sup_inp[IN_SAMPLE_T, j] = t
             sup_inp[IN_POS, j] = pos
             sup_inp[IN_VEL, j] = px[X_SVEL, j]
@@ -73,20 +75,19 @@ def run_ticks(
         vel_row = sup_inp[IN_VEL]
         if kind == CONTROLLER_AAN:
             _aan_tick(
-                a_prm, a_st, a_theta, a_centers, a_width, pos_row, vel_row, dt, cmd, desired, est
-            )
+                a_prm, a_st, a_theta, a_centers, a_width, pos_row, vel_row, dt, cmd_row, desired,
+                est,
+            )  # fmt: skip
         elif kind == CONTROLLER_ST:
-            _st_tick(s_prm, s_st, pos_row, vel_row, dt, cmd)
+            _st_tick(s_prm, s_st, pos_row, vel_row, dt, cmd_row)
             for j in range(n):
                 desired[0, j] = s_st[ST_XD, j]
                 est[j] = s_st[ST_FORCE, j]
         else:
             for j in range(n):
-                cmd[j] = 0.0
+                cmd_row[j] = 0.0
                 desired[0, j] = np.nan
                 est[j] = 0.0
-        for j in range(n):
-            sup_inp[IN_CMD, j] = cmd[j]
         n_events = supervise_tick(sup_p, sup_x, t, sup_inp, sent, sup_ev)
         for j in range(n):
             tau_buf[0, j] = min(max(sent[j], -torque_limit), torque_limit)  # the actuator's limit
@@ -104,7 +105,7 @@ def run_ticks(
                 rec[R_POS, r, j] = pos_row[j]
                 rec[R_VEL, r, j] = vel_row[j]
                 rec[R_XD, r, j] = desired[0, j]
-                rec[R_CMD, r, j] = cmd[j]
+                rec[R_CMD, r, j] = cmd_row[j]
                 rec[R_APPLIED, r, j] = tau_buf[0, j]
                 rec[R_EST, r, j] = est[j]
                 rec[R_SUP, r, j] = sup_x[STATE, j]
