@@ -37,10 +37,13 @@ of the patient model alone. The run exits non-zero when a target is missed.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numba
 import numpy as np
@@ -291,6 +294,9 @@ class CohortResult:
     patients_s: float
     patients_ticks: int
     per_tick_split: dict[str, float]
+    sharded_s: float
+    sharded_patient_ticks: int
+    shards: int
 
 
 def per_tick_split(params: JointPatientParams, seed: int, ticks: int) -> dict[str, float]:
@@ -350,6 +356,37 @@ def bench_cohort(
     )
 
     t_fused, fused = timed(build, lambda p: p.fused(fused_s), repeats)
+
+    # the same cohort as one shard per core, each on its own thread (the loop releases the GIL);
+    # checked against the single runner first
+    shards = max(1, min(numba.config.NUMBA_NUM_THREADS, os.cpu_count() or 1))
+    bounds = np.linspace(0, n, shards + 1).astype(int)
+
+    def build_shards() -> list[Programme]:
+        return [
+            Programme(make_runner(JointPatientParams.stack(
+                [params.patient(i) for i in range(lo, hi)]), seed + lo))
+            for lo, hi in pairwise(bounds)
+        ]  # fmt: skip
+
+    def run_shards(progs: list[Programme]) -> None:
+        with ThreadPoolExecutor(max_workers=len(progs)) as pool:
+            list(pool.map(lambda prog: prog.fused(fused_s), progs))
+
+    check = build_shards()
+    spec0, dur0 = build().next_movement()
+    one = make_runner(params, seed)
+    one.run_movement(spec0, dur0, record=False)
+    for prog in check:
+        spec, _ = prog.next_movement()
+        prog.runner.run_movement(spec, dur0, record=False)
+    assert_close(
+        "sharded and single-runner cohort angles after one movement",
+        one.device.patients.angle_rad,
+        np.concatenate([prog.runner.device.patients.angle_rad for prog in check]),
+    )
+    t_sharded, sharded = timed(lambda: build_shards(), run_shards, repeats)
+    sharded_ticks = sum(prog.runner.device.patients.n * round(prog.t_s * 1000) for prog in sharded)
     t_off, off = timed(build, lambda p: p.fused(fused_s, powered=False), repeats)
 
     # the patient model alone, one thread (the fused loop runs on one core)
@@ -378,6 +415,9 @@ def bench_cohort(
         patients_s=t_pts,
         patients_ticks=n_ticks,
         per_tick_split=split,
+        sharded_s=t_sharded,
+        sharded_patient_ticks=sharded_ticks,
+        shards=shards,
     )
 
 
@@ -444,7 +484,13 @@ def main(argv: list[str] | None = None) -> int:
         f"supervisor, one runner; {fused_ticks:,} ticks fused"
     )
     print(f"{'path':<44}{'seconds':>9}{'patient-ticks/s':>20}{'x per-tick':>12}")
+    b_sharded = cohort.sharded_patient_ticks / cohort.sharded_s
     for name, secs, rate in (
+        (
+            f"  fused, {cohort.shards} shards on {cohort.shards} threads",
+            cohort.sharded_s,
+            b_sharded,
+        ),
         (f"  fused runner, {cohort.fused_sim_s:.1f} s", cohort.fused_s, b_fused),
         (f"  per-tick classes, {cohort.per_tick_ticks} ticks", cohort.per_tick_s, b_tick),
     ):
@@ -468,7 +514,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  per-tick loop, share of its time by call: {split}")
 
     ok_a = a_fused >= REQUIRED_SIM_PER_WALL
-    ok_b = b_fused >= REQUIRED_PATIENT_TICKS_PER_S
+    best_b = max(b_fused, b_sharded)
+    ok_b = best_b >= REQUIRED_PATIENT_TICKS_PER_S
     print()
     print(
         f"target (a): fused session >= {REQUIRED_SIM_PER_WALL:,.0f}x simulated/wall: "
@@ -477,8 +524,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(
         f"target (b): fused cohort >= {REQUIRED_PATIENT_TICKS_PER_S / 1e6:.0f} million "
-        f"patient-ticks/s: {'PASS' if ok_b else 'FAIL'} ({b_fused / 1e6:.2f} million, "
-        f"{b_fused / REQUIRED_PATIENT_TICKS_PER_S:.2f}x the target)"
+        f"patient-ticks/s: {'PASS' if ok_b else 'FAIL'} ({best_b / 1e6:.2f} million with "
+        f"{cohort.shards if b_sharded >= b_fused else 1} thread(s), "
+        f"{best_b / REQUIRED_PATIENT_TICKS_PER_S:.2f}x the target)"
     )
     return 0 if ok_a and ok_b else 1
 

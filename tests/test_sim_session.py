@@ -215,3 +215,50 @@ def test_cli_runs_ten_sessions_and_lists_them(tmp_path, controller):
         assert elbow["final_f_th_nm"] > 0
     bad = _cli("session", "run", "--patient-preset", "nobody", env=env)
     assert bad.returncode == 2 and "preset" in bad.stderr
+
+
+def test_shards_on_threads_equal_one_runner():
+    """A cohort split into shards stepped on parallel threads gives what one runner gives."""
+    from asneeded.models.joint_patient import JointPatientParams
+    from asneeded.session.runner import run_in_parallel
+
+    params = JointPatientParams.stack(
+        [preset(name)["elbow"] for name in ("isci-mild", "isci-moderate", "isci-severe", "healthy")]
+    )
+
+    def runner(p: JointPatientParams, seed: int) -> SimRunner:
+        info = mahi_info("elbow")
+        dev = SimDevice(JointPatients(p, seed=seed, angle_rad=p.rom_center_rad), info)
+        sup = SafetySupervisor(
+            SupervisorLimits(
+                np.full(p.n, info.position_min_rad),
+                np.full(p.n, info.position_max_rad),
+                np.full(p.n, 8.0),
+                np.full(p.n, info.torque_limit_nm),
+            )
+        )
+        return SimRunner(
+            dev, AANController(AANParams.for_dof("elbow"), p.n, p.rom_min_rad, p.rom_max_rad), sup
+        )
+
+    whole = runner(params, 7)
+    shards = [
+        runner(JointPatientParams.stack([params.patient(0), params.patient(1)]), 7),
+        runner(JointPatientParams.stack([params.patient(2), params.patient(3)]), 9),
+    ]
+    target = params.rom_max_rad
+    one = whole.run_movement(
+        TrialSpec(params.rom_center_rad, target, True, params.rom_max_rad - params.rom_min_rad), 1.0
+    )
+    specs = [
+        TrialSpec(
+            s.device.patients.angle_rad,
+            s.device.patients.params.rom_max_rad,
+            True,
+            s.device.patients.params.rom_max_rad - s.device.patients.params.rom_min_rad,
+        )
+        for s in shards
+    ]
+    parts = run_in_parallel(shards, specs, 1.0)
+    joined = np.concatenate([p.ticks["applied_nm"] for p in parts], axis=1)
+    np.testing.assert_array_equal(joined, one.ticks["applied_nm"])

@@ -31,7 +31,7 @@ from asneeded.session.sim_loop import (
 )
 from asneeded.session.supervisor import SafetySupervisor, SupervisorEvent
 
-__all__ = ["MovementResult", "SimRunner"]
+__all__ = ["MovementResult", "SimRunner", "run_in_parallel"]
 
 
 @dataclass
@@ -149,3 +149,25 @@ class SimRunner:
             result.controller = ctrl.end_trial()
         result.events = self.supervisor.events[events_before:]
         return result
+
+
+def run_in_parallel(
+    runners: list[SimRunner], specs: list[TrialSpec], duration_s: float, **kwargs: Any
+) -> list[MovementResult]:
+    """One movement on each of several independent runners (shards of a cohort) at once.
+
+    The compiled tick loop releases the GIL, so shards run on separate cores from a thread pool;
+    each shard's results are exactly what it gives alone (its patients own their noise).
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    if len(runners) != len(specs):
+        raise ParameterError("give one TrialSpec per runner")
+    if len(runners) == 1:
+        return [runners[0].run_movement(specs[0], duration_s, **kwargs)]
+    with ThreadPoolExecutor(max_workers=len(runners)) as pool:
+        futures = [
+            pool.submit(r.run_movement, s, duration_s, **kwargs)
+            for r, s in zip(runners, specs, strict=True)
+        ]
+        return [f.result() for f in futures]
