@@ -45,17 +45,19 @@ def _fmt(v: float, spec: str = ".3g") -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
 
 
+#: The per-DOF columns of a session summary, in the terminal and in `session show`.
+_DOF_COLUMNS = (
+    "DOF",
+    "repetitions",
+    "completed",
+    "mean K_D (N·m·s/deg)",
+    "final T_end (s)",
+    "final F_th (N·m)",
+)
+
+
 def _print_report(rep: SessionReport) -> None:
-    table = Table(
-        "DOF",
-        "repetitions",
-        "completed",
-        "mean K_D (N·m·s/deg)",
-        "final T_end (s)",
-        "final F_th (N·m)",
-        "faults",
-        title=f"session {rep.number} (id {rep.session_id})",
-    )
+    table = Table(*_DOF_COLUMNS, "faults", title=f"session {rep.number} (id {rep.session_id})")
     for d in rep.dofs:
         table.add_row(
             d.dof,
@@ -228,15 +230,7 @@ def show(
         typer.echo(json.dumps(summary))
         return
     console.print(f"session {summary['id']} of {summary['patient']} ({summary['status']})")
-    table = Table(
-        "DOF",
-        "repetitions",
-        "completed",
-        "mean K_D (N·m·s/deg)",
-        "final T_end (s)",
-        "final F_th (N·m)",
-        "trials",
-    )
+    table = Table(*_DOF_COLUMNS, "trials")
     for dof, d in summary["dofs"].items():
         table.add_row(
             dof,
