@@ -9,6 +9,17 @@ motion (deg), speed (deg/s), number of trials, sEMG on/off, AAN on/off. Every co
 through the safety supervisor (speed limit, range, NaN guard, watchdog, fade to zero on a stop);
 an operator stop (``stop_requested``) ends the session there with every finished trial stored.
 
+Bounds (no loop of the session waits for an event that may never come): the operator's speed
+lies in [MIN_SPEED_DEG_S, the stepper's top speed] and the range of motion inside the
+mechanical range by the supervisor's position margin (:func:`validate_strategy`, checked before
+anything is stored). Every movement has a time limit derived from the range and the speed
+(:func:`pass_time_limit_s` for a passive pass, :func:`attempt_time_limit_s` for an attempted
+repetition); the loops count ticks up to it. An attempt that reaches its limit ends as
+``completed_by: "timeout"`` (an event "timeout" says so) and the forearm is brought back to the
+bottom; a passive pass that reaches its limit, or a latched supervisor fault, ends the session
+as "aborted" with the reason recorded (an event of kind "session", cause "aborted"). A whole
+session therefore ends within :func:`session_time_bound_s` of simulated time.
+
 Effort (sect. 5.4): per attempted trial the RMS of the biceps and triceps sEMG (mV), normalized
 by the acceptable muscle contraction (:mod:`asneeded.analysis.effort`); each trial's summary keeps
 its RMS, its largest envelope value and its largest sample, so that every AMC choice can be
@@ -36,9 +47,99 @@ from asneeded.session.supervisor import SafetySupervisor, SupervisorLimits
 from asneeded.store import Store
 from asneeded.store.payloads import json_value
 
-__all__ = ["ExoSessionConfig", "ExoSessionReport", "run_exo_session"]
+__all__ = [
+    "DWELL_LIMITS_S",
+    "MIN_ROM_DEG",
+    "MIN_SPEED_DEG_S",
+    "POSITION_MARGIN_DEG",
+    "ExoSessionAbortedError",
+    "ExoSessionConfig",
+    "ExoSessionReport",
+    "attempt_time_limit_s",
+    "pass_time_limit_s",
+    "rom_limits_deg",
+    "run_exo_session",
+    "session_time_bound_s",
+    "speed_limits_deg_s",
+    "validate_strategy",
+]
 
 MUSCLES = ("biceps", "triceps")
+
+#: The slowest operator speed, deg/s. Not in the paper (its sessions ran at 20 deg/s): below it a
+#: 90° pass takes longer than 18 s each way, slower than a therapy exercise.
+MIN_SPEED_DEG_S = 5.0
+#: The supervisor's position limits lie this far outside the range of motion, deg; the range must
+#: lie this far inside the mechanical range, so that the supervisor trips before an end stop
+#: (which the stepper stalls at: a pass to the end stop would never end).
+POSITION_MARGIN_DEG = 3.0
+#: The smallest range of motion, deg (the intent model splits it into K segments).
+MIN_ROM_DEG = 10.0
+#: The take-over dwell time, (shortest, longest) in s: above the strategy's 0.1 s confirmation
+#: time, and at most half a minute of waiting for a wearer who does not move.
+DWELL_LIMITS_S = (0.2, 30.0)
+
+
+class ExoSessionAbortedError(ParameterError):
+    """The session ended early (a latched supervisor fault, or a passive pass that did not reach
+    its end within its time limit); it is stored as "aborted" with the reason."""
+
+
+def speed_limits_deg_s(exo: ElbowExoParams | None = None) -> tuple[float, float]:
+    """The valid operator speed, (lowest, highest) in deg/s: MIN_SPEED_DEG_S to the stepper's
+    top speed (``ElbowExoParams.max_speed_deg_s``, also the supervisor's command limit: a faster
+    command is clamped, then latched as a fault)."""
+    exo = exo or ElbowExoParams()
+    return MIN_SPEED_DEG_S, exo.max_speed_deg_s
+
+
+def rom_limits_deg(exo: ElbowExoParams | None = None) -> tuple[float, float]:
+    """Where the range of motion may lie, (lowest, highest) angle in deg: the mechanical range
+    less POSITION_MARGIN_DEG at each end."""
+    exo = exo or ElbowExoParams()
+    return exo.range_min_deg + POSITION_MARGIN_DEG, exo.range_max_deg - POSITION_MARGIN_DEG
+
+
+def validate_strategy(s: FSRAssistParams, exo: ElbowExoParams | None = None) -> None:
+    """Refuse an operator speed or a range of motion this exoskeleton cannot run (ParameterError,
+    one line naming the valid range and its unit)."""
+    lo_v, hi_v = speed_limits_deg_s(exo)
+    if not lo_v <= s.speed_deg_s <= hi_v:
+        raise ParameterError(
+            f"the speed must be {lo_v:g} to {hi_v:g} deg/s (the exoskeleton's top speed is "
+            f"{hi_v:g} deg/s), got {s.speed_deg_s:g} deg/s"
+        )
+    lo, hi = rom_limits_deg(exo)
+    if not (lo <= s.rom_min_deg and s.rom_max_deg <= hi):
+        raise ParameterError(
+            f"the range of motion must lie within {lo:g} to {hi:g} degrees (the mechanical range "
+            f"less {POSITION_MARGIN_DEG:g} degrees at each end), got {s.rom_min_deg:g} to "
+            f"{s.rom_max_deg:g} degrees"
+        )
+    if not s.rom_max_deg - s.rom_min_deg >= MIN_ROM_DEG:
+        raise ParameterError(
+            f"the range of motion must span at least {MIN_ROM_DEG:g} degrees, got "
+            f"{s.rom_max_deg - s.rom_min_deg:g} degrees"
+        )
+    if not DWELL_LIMITS_S[0] <= s.dwell_s <= DWELL_LIMITS_S[1]:
+        raise ParameterError(
+            f"the take-over dwell time must be {DWELL_LIMITS_S[0]:g} to {DWELL_LIMITS_S[1]:g} s, "
+            f"got {s.dwell_s:g} s"
+        )
+
+
+def pass_time_limit_s(s: FSRAssistParams) -> float:
+    """Time limit of one passive pass across the range, s: 1.5 times the pass at the operator's
+    speed, plus 1 s (the stepper runs at the commanded speed; the margin covers the fade-in)."""
+    return 1.5 * (s.rom_max_deg - s.rom_min_deg) / s.speed_deg_s + 1.0
+
+
+def attempt_time_limit_s(s: FSRAssistParams) -> float:
+    """Time limit of one attempted repetition, s: twice what the strategy needs when the wearer
+    does nothing (wait the dwell time, carry up, bring back), plus 1 s. Without it an attempt
+    whose wearer alternates flexion and extension intent, or presses down at the bottom (region 3
+    there commands no motion and adds no dwell time), would never end."""
+    return 2.0 * (s.dwell_s + 2.0 * (s.rom_max_deg - s.rom_min_deg) / s.speed_deg_s) + 1.0
 
 
 @dataclass(frozen=True)
@@ -53,7 +154,10 @@ class ExoSessionConfig:
         model: the intent model's parameters (w, K, n_sigma).
         filter_cutoff_hz: the FSR low-pass cut-off (Hz).
         rest_between_s: pause between repetitions (s).
-        max_trial_s: an attempted repetition that lasts longer is ended (s).
+        max_trial_s: an attempted repetition that lasts longer ends as "timeout" (s); None
+            (default): :func:`attempt_time_limit_s` of the strategy.
+        exo: the exoskeleton's parameters (its top speed and mechanical range bound the
+            strategy's speed and range of motion).
         record_ticks: keep every 100 Hz tick of every repetition.
         effort: how the effort is normalized.
     """
@@ -65,9 +169,10 @@ class ExoSessionConfig:
     model: dict[str, float] = field(default_factory=lambda: {"weight": 15.0, "n_segments": 6})
     filter_cutoff_hz: float = 5.0
     rest_between_s: float = 2.0
-    max_trial_s: float = 60.0
+    max_trial_s: float | None = None
     record_ticks: bool = True
     effort: EffortParams = field(default_factory=EffortParams)
+    exo: ElbowExoParams = field(default_factory=ElbowExoParams)
 
     def __post_init__(self) -> None:
         for name in ("trials", "training_reps"):
@@ -76,13 +181,27 @@ class ExoSessionConfig:
                 raise ParameterError(f"{name} must be a whole number >= 1, got {v!r}")
         for name in ("rest_between_s", "max_trial_s", "filter_cutoff_hz"):
             v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
+            if name == "max_trial_s" and v is None:
+                continue
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ParameterError(f"{name} must be > 0, got {v!r}")
-        if self.strategy.rom_min_deg < -5.0 or self.strategy.rom_max_deg > 95.0:
-            raise ParameterError(
-                "the range of motion must lie within the exoskeleton's mechanical range "
-                "(-5° to 95°)"
-            )
+        validate_strategy(self.strategy, self.exo)
+
+    @property
+    def attempt_limit_s(self) -> float:
+        """The time limit of an attempted repetition, s."""
+        return self.max_trial_s or attempt_time_limit_s(self.strategy)
+
+
+def session_time_bound_s(cfg: ExoSessionConfig) -> float:
+    """The longest a session can last, s of simulated time: every passive pass, pause, attempt
+    and return at its limit, and the operator stop's fade."""
+    s, dt = cfg.strategy, 1.0 / cfg.exo.rate_hz
+    passes = 2 * cfg.training_reps * (pass_time_limit_s(s) + dt)
+    attempts = cfg.trials * (
+        cfg.rest_between_s + cfg.attempt_limit_s + pass_time_limit_s(s) + 3 * dt
+    )
+    return passes + attempts + 0.5 + dt
 
 
 @dataclass
@@ -112,7 +231,7 @@ class _Rig:
             self.patients.state.effort[:] = self.subject.initial_effort
         else:
             self.patients = JointPatients(params, state=JointPatientState.from_dict(state))
-        self.exo_params = ElbowExoParams()
+        self.exo_params = cfg.exo
         s = cfg.strategy
         self.exo = ElbowExo(self.patients, self.exo_params, seed=seed, start_deg=s.rom_min_deg)
         speed = s.speed_deg_s * DEG
@@ -138,6 +257,36 @@ class _Rig:
         self.exo.command(sent)
         self.exo.advance()
         return float(sent[0]), self.exo.read()
+
+    @property
+    def faulted(self) -> bool:
+        """The supervisor has latched a fault (or is fading to one)."""
+        return bool(np.any(self.supervisor.state != 0))
+
+    def drive_to(
+        self,
+        end_deg: float,
+        speed_rad_s: float,
+        limit_s: float,
+        stop_now: Callable[[], bool],
+        on_tick: Callable[[Any], None] | None = None,
+    ) -> bool:
+        """Carry the forearm to ``end_deg`` at ``speed_rad_s``, at most ``limit_s`` seconds (a
+        tick count); True when it got there, False at the limit. Raises _StoppedError for the
+        operator's Stop and _FaultedError for a latched supervisor fault."""
+        direction = 1.0 if end_deg > self.exo.angle_deg[0] else -1.0
+        for _ in range(math.ceil(limit_s / self.dt)):
+            if (self.exo.angle_deg[0] - end_deg) * direction >= -1e-9:
+                return True
+            if stop_now():
+                raise _StoppedError
+            left = abs(end_deg - self.exo.angle_deg[0]) * DEG / self.dt
+            _, sample = self.tick(direction * min(speed_rad_s, left))
+            if self.faulted:
+                raise _FaultedError
+            if on_tick is not None:
+                on_tick(sample)
+        return (self.exo.angle_deg[0] - end_deg) * direction >= -1e-9
 
 
 def run_exo_session(
@@ -178,10 +327,16 @@ def run_exo_session(
         "supervisor": rig.supervisor.limits.to_dict(),
         "seed": seed,
         "dofs": ["elbow"],
+        "time_limits_s": {
+            "passive_pass": pass_time_limit_s(s),
+            "attempt": cfg.attempt_limit_s,
+            "session": session_time_bound_s(cfg),
+        },
     }
     sid = store.start_session(patient_code, manifest)
     index = 0
     stopped = False
+    trial_starts: list[tuple[int, float]] = []  # (trial index, start s), for the fault events
 
     def stop_now() -> bool:
         return stop_requested is not None and bool(stop_requested(rig.t))
@@ -198,21 +353,27 @@ def run_exo_session(
         filt.reset(float(rig.exo.read().fsr_v[0]))
         train_angle, train_fsr = [], []
         speed = s.speed_deg_s * DEG
+        pass_limit = pass_time_limit_s(s)
         for rep in range(cfg.training_reps):
             started = rig.t
+            trial_starts.append((index, started))
             cols: dict[str, list[float]] = {k: [] for k in ("time_s", "angle_deg", "fsr_v")}
-            for direction, end in ((1.0, s.rom_max_deg), (-1.0, s.rom_min_deg)):
-                while (rig.exo.angle_deg[0] - end) * direction < -1e-9:
-                    if stop_now():
-                        raise _StoppedError
-                    left = abs(end - rig.exo.angle_deg[0]) * DEG / rig.dt
-                    _, sample = rig.tick(direction * min(speed, left))
-                    f = float(filt.filter(float(sample.fsr_v[0]))[0])
-                    cols["time_s"].append(rig.t)
-                    cols["angle_deg"].append(float(rig.exo.angle_deg[0]))
-                    cols["fsr_v"].append(float(sample.fsr_v[0]))
-                    train_angle.append(float(rig.exo.angle_deg[0]))
-                    train_fsr.append(f)
+
+            def keep(sample: Any, cols: dict[str, list[float]] = cols) -> None:
+                f = float(filt.filter(float(sample.fsr_v[0]))[0])
+                cols["time_s"].append(rig.t)
+                cols["angle_deg"].append(float(rig.exo.angle_deg[0]))
+                cols["fsr_v"].append(float(sample.fsr_v[0]))
+                train_angle.append(float(rig.exo.angle_deg[0]))
+                train_fsr.append(f)
+
+            reached = all(
+                rig.drive_to(end, speed, pass_limit, stop_now, keep)
+                for end in (s.rom_max_deg, s.rom_min_deg)
+            )
+            summary: dict[str, Any] = {"repetition": rep + 1}
+            if not reached:
+                summary.update(completed_by="timeout", time_limit_s=pass_limit)
             store.record_trial(
                 sid,
                 index,
@@ -220,10 +381,17 @@ def run_exo_session(
                 kind="passive-training",
                 started_s=started,
                 ended_s=rig.t,
-                summary={"repetition": rep + 1},
+                summary=summary,
                 controller_state=None,
                 ticks={k: np.asarray(v) for k, v in cols.items()} if cfg.record_ticks else None,
             )
+            if not reached:
+                raise _TimedOutError(
+                    f"passive training repetition {rep + 1} did not reach the end of its pass "
+                    f"within its time limit of {pass_limit:.3g} s (at "
+                    f"{rig.exo.angle_deg[0]:.1f} degrees); the model was not trained",
+                    index,
+                )
             index += 1
         theta_tr, fsr_tr = np.asarray(train_angle), np.asarray(train_fsr)
         model = FSRIntentModel(**cfg.model).fit(theta_tr, fsr_tr)  # Algorithm 1
@@ -248,9 +416,12 @@ def run_exo_session(
         series: dict[str, list] = {k: [] for k in ("t_s", "angle_deg", "fsr_v", "region")}
         takeovers: list[float] = []
         starts: list[float] = []
+        attempt_limit = cfg.attempt_limit_s
         for k in range(cfg.trials):
             for _ in range(round(cfg.rest_between_s / rig.dt)):  # a pause, arm at rest
                 rig.tick(0.0)
+            if rig.faulted:
+                raise _FaultedError
             # the subject aims a little past the top, or at the end of its active range
             reach = sub.active_range_deg + sub.active_range_sd_deg * rng.normal()
             aim = min(s.rom_max_deg + 2.0, reach)
@@ -258,6 +429,7 @@ def run_exo_session(
             trying = True
             started = rig.t
             starts.append(started)
+            trial_starts.append((index, started))
             ctrl.begin_trial(float(rig.exo.read().fsr_v[0]))
             cols = {
                 k2: []
@@ -269,12 +441,14 @@ def run_exo_session(
             }  # fmt: skip
             emg: dict[str, list[np.ndarray]] = {m: [] for m in MUSCLES}
             sample = rig.exo.read()
-            while not ctrl.done and rig.t - started < cfg.max_trial_s:
+            for _ in range(math.ceil(attempt_limit / rig.dt)):  # the attempt's time limit
+                if ctrl.done:
+                    break
                 if stop_now():
                     raise _StoppedError
                 cmd = ctrl.step(float(rig.exo.angle_deg[0]), float(sample.fsr_v[0]), rig.dt)
                 sent, sample = rig.tick(cmd)
-                if np.any(rig.supervisor.state != 0):
+                if rig.faulted:
                     raise _FaultedError
                 if trying:
                     elapsed = rig.t - started
@@ -303,8 +477,11 @@ def run_exo_session(
                 series["region"].append(ctrl.region)
             if trying:
                 rig.patients.end_trial()
+            timed_out = not ctrl.done
             summary = ctrl.end_trial()
             summary.update({"attempt": k + 1, "aim_deg": aim})
+            if timed_out:  # the repetition (flexion and return) did not end in its time limit
+                summary.update(completed_by="timeout", time_limit_s=attempt_limit)
             if summary["takeover_time_s"] is not None:
                 takeovers.append(started + summary["takeover_time_s"])
             if cfg.emg:
@@ -327,6 +504,24 @@ def run_exo_session(
                 controller_state=ctrl.state_dict(),
                 ticks={k2: np.asarray(v) for k2, v in cols.items()} if cfg.record_ticks else None,
             )
+            if timed_out:
+                store.record_event(
+                    sid,
+                    rig.t,
+                    "timeout",
+                    "attempt time limit",
+                    {
+                        "message": f"attempt {k + 1} did not end within its time limit of "
+                        f"{attempt_limit:.3g} s; the exoskeleton brings the forearm back"
+                    },
+                    trial_index=index,
+                )
+                if not rig.drive_to(s.rom_min_deg, speed, pass_limit, stop_now):
+                    raise _TimedOutError(
+                        f"after attempt {k + 1} the forearm did not return to the bottom of the "
+                        f"range within {pass_limit:.3g} s (at {rig.exo.angle_deg[0]:.1f} degrees)",
+                        None,
+                    )
             index += 1
             trials.append(summary)
             if on_trial is not None:
@@ -340,19 +535,31 @@ def run_exo_session(
                     tr[f"{m}_effort_pct"] = pct
     except _StoppedError:
         operator_stop()
+        store.record_event(sid, rig.t, "session", "aborted", {"message": "operator stop"})
         store.end_session(sid, status="aborted")
         stopped = True
         return ExoSessionReport(sid, math.nan, [], {}, stopped=True)
     except _FaultedError:
         for e in rig.supervisor.events:
             store.record_event(
-                sid, e.time_s, e.kind.name.lower(), e.cause.name, {"message": e.message}
+                sid,
+                e.time_s,
+                e.kind.name.lower(),
+                e.cause.name,
+                {"message": e.message},
+                trial_index=_trial_at(trial_starts, e.time_s),
             )
+        why = "the supervisor stopped the exoskeleton: " + "; ".join(
+            e.message for e in rig.supervisor.events if e.is_fault
+        )
+        store.record_event(sid, rig.t, "session", "aborted", {"message": why})
         store.end_session(sid, status="aborted")
-        raise ParameterError(
-            "the supervisor stopped the exoskeleton: "
-            + "; ".join(e.message for e in rig.supervisor.events if e.is_fault)
-        ) from None
+        raise ExoSessionAbortedError(why) from None
+    except _TimedOutError as exc:
+        why = str(exc)
+        store.record_event(sid, rig.t, "session", "aborted", {"message": why}, exc.trial_index)
+        store.end_session(sid, status="aborted")
+        raise ExoSessionAbortedError(why) from None
     except BaseException:
         store.end_session(sid, status="aborted")
         raise
@@ -377,8 +584,25 @@ def run_exo_session(
     )
 
 
+def _trial_at(starts: list[tuple[int, float]], time_s: float) -> int | None:
+    """The index of the trial in progress at ``time_s`` (the last one started by then)."""
+    found = None
+    for index, started in starts:
+        if started <= time_s + 1e-9:
+            found = index
+    return found
+
+
 class _StoppedError(Exception):
     """The operator pressed Stop."""
+
+
+class _TimedOutError(Exception):
+    """A movement the session cannot go on without did not end within its time limit."""
+
+    def __init__(self, message: str, trial_index: int | None) -> None:
+        super().__init__(message)
+        self.trial_index = trial_index
 
 
 class _FaultedError(Exception):

@@ -19,7 +19,15 @@ from rich.table import Table
 from asneeded._validation import ParameterError
 from asneeded.control.fsr_aan import FSRAssistParams
 from asneeded.models.delgado_subjects import get_subject, subject_names
-from asneeded.session.exo_session import ExoSessionConfig, ExoSessionReport, run_exo_session
+from asneeded.session.exo_session import (
+    DWELL_LIMITS_S,
+    MIN_ROM_DEG,
+    ExoSessionConfig,
+    ExoSessionReport,
+    rom_limits_deg,
+    run_exo_session,
+    speed_limits_deg_s,
+)
 from asneeded.store import Store
 
 exo_app = typer.Typer(help="The task-based elbow exoskeleton (Delgado & Yihun 2023).")
@@ -103,6 +111,11 @@ def _print_session(rep: ExoSessionReport, console: Console) -> None:
         console.print(f"biceps effort, session mean: {rep.effort['biceps'].mean_percent:.0f} %")
 
 
+def _in_range(option: str, value: float, lo: float, hi: float, unit: str) -> None:
+    if not (math.isfinite(value) and lo <= value <= hi):  # NaN fails the comparison too
+        raise ParameterError(f"{option} must be {lo:g} to {hi:g} {unit}, got {value:g}")
+
+
 def run_exo(
     db: Store,
     *,
@@ -120,14 +133,24 @@ def run_exo(
     out: Path | None,
     console: Console,
 ) -> list[ExoSessionReport]:
-    """Sessions on the elbow exoskeleton for a new virtual subject (or a stored patient)."""
-    if patient is None:
-        get_subject(patient_preset or "")  # a clear error before anything is stored
-        patient = db.new_patient(preset=patient_preset)
+    """Sessions on the elbow exoskeleton for a new virtual subject (or a stored patient).
+
+    ``rom_deg`` is the top of the range of motion (degrees, from 0), ``speed_deg_s`` the
+    exoskeleton's speed (deg/s), ``dwell_s`` the take-over dwell time (s). Every parameter is
+    checked before anything is stored: a refused run leaves no patient and no session behind.
+    """
+    # the operator's parameters first, each named as the option it comes from
+    top = rom_limits_deg()[1]
+    _in_range("--rom", rom_deg, MIN_ROM_DEG, top, "degrees (the top of the range of motion)")
+    _in_range("--speed", speed_deg_s, *speed_limits_deg_s(), "deg/s")
+    _in_range("--dwell", dwell_s, *DWELL_LIMITS_S, "s (the take-over dwell time)")
     strategy = FSRAssistParams(
         rom_max_deg=rom_deg, speed_deg_s=speed_deg_s, dwell_s=dwell_s, aan=aan
     )
     cfg = ExoSessionConfig(strategy=strategy, trials=trials, emg=emg, record_ticks=ticks)
+    if patient is None:
+        get_subject(patient_preset or "")  # a clear error before anything is stored
+        patient = db.new_patient(preset=patient_preset)
     reports = []
     done = len(db.list_sessions(patient))
     pressed = {"stop": False}
