@@ -71,6 +71,7 @@ def emulator_device(
         stderr=subprocess.PIPE,
         text=True,
         bufsize=1,
+        start_new_session=True,  # Ctrl-C at the terminal reaches the host, which stops it
     )
     lines: queue.Queue[str | None] = queue.Queue()
 

@@ -95,7 +95,15 @@ Fault injection (:meth:`Emulator.inject`, :meth:`Emulator.clear`; scheduled with
   is cleared the sensor is re-homed, as after a jump (its return is not an encoder jump);
 - ``nan``: the reported position and velocity are NaN;
 - ``jump`` rad: the reported position is offset by this much from now on (jumps add up);
-- ``silence``: every host frame is ignored, as if the host had gone quiet (the watchdog trips).
+- ``silence``: every host frame is ignored, as if the host had gone quiet (the watchdog trips);
+- ``crash``: the emulator's process kills itself (SIGKILL: no goodbye, no state saved), as a
+  board that loses power would; only where the configuration allows it (``allow_crash``, set by
+  ``asneeded emulate``), never in a host process that runs the emulator on a thread.
+
+An injection starts at a time of the device clock (``@SECONDS``), a time after a movement begins
+(``@mN+SECONDS``: the host's N-th TRIAL begin), or when a movement ends (``@endN``: between
+movement N and the next), and lasts until cleared or for a given time (``/SECONDS``), so a fault
+campaign can hit calibration, evaluation, training and the gaps between movements exactly.
 
 Every random draw (which frame to drop, corrupt or duplicate, which byte) comes from one numpy
 Generator seeded with the configuration's seed, so a lockstep run is reproducible. The counters
@@ -114,6 +122,7 @@ import json
 import math
 import os
 import select
+import signal
 import struct
 import termios
 import threading
@@ -192,6 +201,7 @@ INJECTIONS: dict[str, tuple[str, float, float, float] | None] = {
     "nan": None,
     "jump": ("rad", 0.1, -2.0 * math.pi, 2.0 * math.pi),
     "silence": None,
+    "crash": None,
 }
 
 #: The counters of :meth:`Emulator.stats` (besides the fault and injection tallies).
@@ -250,17 +260,30 @@ def _check_injection(kind: Any, value: Any) -> float | None:
     return v
 
 
+#: When an injection starts: "time" (``at_s`` of the device clock), "movement" (``at_s`` after
+#: the host's TRIAL begin of movement ``movement``, counted from 1) or "after" (when the host ends
+#: movement ``movement``: between that movement and the next).
+WHENS = ("time", "movement", "after")
+
+
 @dataclass(frozen=True)
 class Injection:
-    """A fault injection scheduled at ``at_s`` seconds of the device clock (0: from the start).
+    """A fault injection: what, with which value, when it starts, and how long it lasts.
 
     ``value``: the probability (drop, corrupt, duplicate), the delay in ms (delay), the offset in
     rad (jump); None for the kinds without one (and for the default of the others).
+    ``when`` (:data:`WHENS`): at ``at_s`` seconds of the device clock (0: from the start), or
+    ``at_s`` after movement ``movement`` begins (the host's TRIAL begin, counted from 1), or when
+    movement ``movement`` ends ("after": between movements). ``for_s``: cleared after this many
+    seconds of device clock (None: until cleared; a disconnect or crash cannot be cleared).
     """
 
     kind: str
     value: float | None = None
     at_s: float = 0.0
+    when: str = "time"
+    movement: int | None = None
+    for_s: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "value", _check_injection(self.kind, self.value))
@@ -268,24 +291,62 @@ class Injection:
         if at < 0:
             raise ParameterError(f"an injection time must be >= 0 s, got {at:g}")
         object.__setattr__(self, "at_s", at)
+        if self.when not in WHENS:
+            raise ParameterError(f"an injection's when must be one of {WHENS}, got {self.when!r}")
+        if self.when == "time":
+            if self.movement is not None:
+                raise ParameterError("an injection at a device time takes no movement number")
+        else:
+            m = self.movement
+            if isinstance(m, bool) or not isinstance(m, int | np.integer) or not 1 <= m <= 10**6:
+                raise ParameterError(f"an injection's movement must be 1 to 1000000, got {m!r}")
+            object.__setattr__(self, "movement", int(m))
+            if self.when == "after" and at:
+                raise ParameterError("an injection after a movement takes no time offset")
+        if self.for_s is not None:
+            d = _number("the injection's duration (s)", self.for_s)
+            if not 0 < d <= 3600:
+                raise ParameterError(
+                    f"an injection lasts more than 0 and at most 3600 s, got {d:g}"
+                )
+            if self.kind in ("disconnect", "crash"):
+                raise ParameterError(f"a {self.kind} cannot be cleared: it takes no duration")
+            object.__setattr__(self, "for_s", d)
 
     @classmethod
     def parse(cls, spec: str) -> Injection:
-        """``KIND[=VALUE][@SECONDS]``, e.g. ``drop=0.5@2``, ``nan@1.5``, ``silence``."""
+        """``KIND[=VALUE][@WHEN][/SECONDS]``: WHEN is SECONDS of device time, ``mN[+SECONDS]``
+        (that long after movement N begins) or ``endN`` (when movement N ends); ``/SECONDS``
+        clears it after that long. E.g. ``drop=0.5@2``, ``nan@m3+0.5/0.2``, ``stall@end10``."""
         text = str(spec).strip()
-        body, _, at = text.partition("@")
+        head, _, duration = text.partition("/")
+        body, _, at = head.partition("@")
         kind, eq, value = body.partition("=")
         kind = kind.strip().lower()
+        at = at.strip().lower()
+        when, movement, offset = "time", None, at or "0"
+        hint = "write KIND[=VALUE][@SECONDS|@mN[+SECONDS]|@endN][/SECONDS], e.g. drop=1@m12+0.5/0.3"
+        if at.startswith("end"):
+            when, number, offset = "after", at[3:], "0"
+        elif at.startswith("m"):
+            when = "movement"
+            number, _, offset = at[1:].partition("+")
+            offset = offset or "0"
         try:
+            if when != "time":
+                if not number.strip().isdigit():
+                    raise ValueError(number)
+                movement = int(number)
             v = float(value) if eq else None
-            t = float(at) if at.strip() else 0.0
+            t = float(offset)
+            d = float(duration) if duration.strip() else None
         except ValueError:
-            raise ParameterError(
-                f"bad injection {spec!r}: write KIND[=VALUE][@SECONDS], e.g. drop=0.5@2"
-            ) from None
+            raise ParameterError(f"bad injection {spec!r}: {hint}") from None
         if eq and not value.strip():
             raise ParameterError(f"bad injection {spec!r}: a value after '=' is missing")
-        return cls(kind, v, t)
+        if "/" in text and d is None:
+            raise ParameterError(f"bad injection {spec!r}: a duration after '/' is missing")
+        return cls(kind, v, t, when, movement, d)
 
 
 @dataclass(frozen=True)
@@ -323,6 +384,7 @@ class EmulatorConfig:
     device_checks: bool = True
     injections: tuple[Injection, ...] = field(default=())
     patient_state_file: str | None = None
+    allow_crash: bool = False
 
     def __post_init__(self) -> None:
         mahi_info(self.dof)  # the DOF's check and message
@@ -352,6 +414,12 @@ class EmulatorConfig:
         if isinstance(injections, str | Injection):
             injections = (injections,)
         parsed = tuple(i if isinstance(i, Injection) else Injection.parse(i) for i in injections)
+        if not isinstance(self.allow_crash, bool):
+            raise ParameterError(f"allow_crash must be True or False, got {self.allow_crash!r}")
+        if not self.allow_crash and any(i.kind == "crash" for i in parsed):
+            raise ParameterError(
+                "a crash injection kills the emulator's process: only `asneeded emulate` takes it"
+            )
         object.__setattr__(self, "rate_hz", rate)
         object.__setattr__(self, "host_timeout_s", timeout)
         object.__setattr__(self, "hello_delay_s", delay)
@@ -433,7 +501,13 @@ class Emulator:
         # injections
         self._active: dict[str, float | None] = {}
         self._jump = 0.0
-        self._schedule = deque(sorted(config.injections, key=lambda i: i.at_s))
+        timed = [i for i in config.injections if i.when == "time"]
+        self._schedule: list[tuple[float, Injection]] = sorted(
+            ((i.at_s, i) for i in timed), key=lambda x: x[0]
+        )
+        self._by_movement = [i for i in config.injections if i.when != "time"]
+        self._clears: list[tuple[float, str]] = []  # (device time, kind) of timed clears
+        self._movements_begun = self._movements_ended = 0
         # clocks
         self._t_open = 0.0
         self._t_base = 0.0
@@ -601,6 +675,10 @@ class Emulator:
         probability (drop, corrupt, duplicate), the delay in ms (delay), the jump in rad (jump),
         None for the others (or for the default). Replaces an active one of the same kind."""
         value = _check_injection(kind, value)
+        if kind == "crash" and not self.config.allow_crash:
+            raise ParameterError(
+                "a crash injection kills the emulator's process: only `asneeded emulate` takes it"
+            )
         with self._lock:
             self._activate(kind, value)
         self._wake()
@@ -616,18 +694,21 @@ class Emulator:
                 raise ParameterError("a disconnect cannot be cleared: the pty is closed")
         with self._lock:
             for k in [kind] if kind is not None else list(self._active):
-                if k == "disconnect":
-                    continue
-                self._active.pop(k, None)
-                if k in ("jump", "stall"):
-                    # the sensor is fixed (re-homed): its return to the true angle, however far
-                    # the joint moved meanwhile, is not a new encoder jump
-                    self._last_report = (math.nan, math.nan)
-                if k == "jump":
-                    self._jump = 0.0
-                if k == "stall":
-                    self._stall_values = None
+                self._clear_locked(k)
         self._wake()
+
+    def _clear_locked(self, k: str) -> None:
+        if k in ("disconnect", "crash"):
+            return
+        self._active.pop(k, None)
+        if k in ("jump", "stall"):
+            # the sensor is fixed (re-homed): its return to the true angle, however far
+            # the joint moved meanwhile, is not a new encoder jump
+            self._last_report = (math.nan, math.nan)
+        if k == "jump":
+            self._jump = 0.0
+        if k == "stall":
+            self._stall_values = None
 
     def active(self) -> dict[str, float | None]:
         """The injections in force: kind -> value."""
@@ -654,8 +735,15 @@ class Emulator:
             return self._sim_s
         return time.perf_counter() - self._t_open if self._state != "new" else 0.0
 
-    def _activate(self, kind: str, value: float | None) -> None:
+    def _activate(self, kind: str, value: float | None, for_s: float | None = None) -> None:
         self._injected_n[kind] += 1
+        if kind == "crash":
+            if self.config.allow_crash:
+                os.kill(os.getpid(), signal.SIGKILL)  # a board losing power: nothing after this
+            return
+        if for_s is not None:
+            self._clears.append((self.clock_s() + for_s, kind))
+            self._clears.sort()
         if kind == "jump":
             assert value is not None
             self._jump += value
@@ -667,9 +755,31 @@ class Emulator:
         self._active[kind] = value
 
     def _apply_schedule(self, t_s: float) -> None:
-        while self._schedule and self._schedule[0].at_s <= t_s + 1e-9:
-            item = self._schedule.popleft()
-            self._activate(item.kind, item.value)
+        while self._clears and self._clears[0][0] <= t_s + 1e-9:
+            _, kind = self._clears.pop(0)
+            self._clear_locked(kind)
+        while self._schedule and self._schedule[0][0] <= t_s + 1e-9:
+            _, item = self._schedule.pop(0)
+            self._activate(item.kind, item.value, item.for_s)
+
+    def _movement_boundary(self, begin: bool) -> None:
+        """The host began (or ended) a movement: schedule or start the injections tied to it."""
+        if begin:
+            self._movements_begun += 1
+            n, when = self._movements_begun, "movement"
+        else:
+            self._movements_ended += 1
+            n, when = self._movements_ended, "after"
+        now = self.clock_s()
+        for item in self._by_movement:
+            if item.movement != n or item.when != when:
+                continue
+            if when == "after":
+                self._activate(item.kind, item.value, item.for_s)
+            else:
+                self._schedule.append((now + item.at_s, item))
+                self._schedule.sort(key=lambda x: x[0])
+        self._apply_schedule(now)
 
     # ------------------------------------------------------------------ the loops
 
@@ -1006,6 +1116,7 @@ class Emulator:
                 return
             self._n["trials"] += 1
             self._ack(msg, AckStatus.OK)
+            self._movement_boundary(begin=True)
             return
         try:
             summary = self.patients.end_trial()
@@ -1014,6 +1125,7 @@ class Emulator:
             return
         self._ack(msg, AckStatus.OK)
         self._send(MsgType.PATIENT, {"json": json.dumps(_jsonable(summary), allow_nan=False)})
+        self._movement_boundary(begin=False)
 
     def _on_cursor(self, msg: Message) -> None:
         rows = msg["rows"]

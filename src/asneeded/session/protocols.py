@@ -26,6 +26,9 @@ __all__ = ["DOFS", "Movement", "ProtocolParams", "evaluation_movements", "traini
 
 #: The MAHI Exo-II's four DOFs as the paper trains them.
 DOFS = ("elbow", "forearm", "wrist-fe", "wrist-rud")
+#: The longest session budget, minutes: a working day (the paper's sessions are 90 minutes;
+#: more is a typo, and a run that long could not be watched).
+MAX_SESSION_MINUTES = 480.0
 
 
 @dataclass(frozen=True)
@@ -40,8 +43,13 @@ class ProtocolParams:
     periphery_fraction: float = 1.0
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.session_minutes) and self.session_minutes > 0):
-            raise ParameterError(f"session_minutes must be > 0, got {self.session_minutes!r}")
+        if not (
+            np.isfinite(self.session_minutes) and 0 < self.session_minutes <= MAX_SESSION_MINUTES
+        ):
+            raise ParameterError(
+                f"session_minutes must be > 0 and at most {MAX_SESSION_MINUTES:g}, "
+                f"got {self.session_minutes!r}"
+            )
         if not 0 <= self.setup_minutes < self.session_minutes:
             raise ParameterError("setup_minutes must be >= 0 and shorter than the session")
         if self.evaluation_round_trips < 0 or self.inter_trial_s < 0 or self.calibration_s <= 0:

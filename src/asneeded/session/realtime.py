@@ -24,6 +24,18 @@ stamps its samples on ``time.monotonic()`` when they arrive (SerialDevice does),
 age is measured on the host, where the watchdog lives. The controller's time advances by the
 device period per tick (its trajectories are in ticks, as in the simulation).
 
+A movement ends early (``MovementResult.ended_by``) when the device's link is lost ("lost":
+a read or write failed, the device's process died), when every unit's supervisor has latched
+a fault and faded to zero ("fault": the robot is off; nothing is gained by running on), or when
+the operator asked to stop (``stop_request`` set: an operator stop with its fade, "stopped").
+So no movement waits longer than its duration plus the watchdog and the fade, whatever the
+device does.
+
+Between movements, :meth:`RealtimeRunner.operator_reset` is the simulated operator: it resets
+only once the cause is gone (the link within the watchdog's budget for
+:data:`RESET_PROBE_TICKS` fresh samples, finite and not frozen; the device's own latch cleared)
+and otherwise says why it did not.
+
 Timing statistics (:class:`TickTiming`) collect every tick's lateness (start minus deadline) and
 period; :meth:`TickTiming.summary` gives p50/p99/p99.9 and the missed-deadline rate, which the
 therapy session records with the session and prints at its end.
@@ -47,6 +59,7 @@ from asneeded._validation import ParameterError
 from asneeded.control.base import Observation, TrialSpec
 from asneeded.devices.base import Device
 from asneeded.models.joint_patient import CURSOR_ROWS
+from asneeded.session.errors import DeviceLostError
 from asneeded.session.runner import MovementResult
 from asneeded.session.sim_loop import RECORD_ROWS
 from asneeded.session.supervisor import (
@@ -72,6 +85,9 @@ JOURNAL_EVERY_S = 0.05
 #: Fraction of the range of motion within which a movement counts as having reached its target
 #: when the device reports no patient summary of its own (a real patient).
 REACHED_FRACTION = 0.05
+#: Fresh samples, each within the watchdog's budget, finite and not frozen, that show the
+#: simulated operator that a fault's cause is gone before it resets (100 ms at 1 kHz).
+RESET_PROBE_TICKS = 100
 
 
 @dataclass(frozen=True)
@@ -212,6 +228,18 @@ class RealtimeRunner:
         warm_up_supervisor()
         self.t_s = 0.0  # the supervisor's clock at the last tick, s
         self.error: BaseException | None = None
+        #: Set (from any thread, e.g. a signal handler) to stop: the movement in progress ends
+        #: with an operator stop and its fade (``ended_by`` "stopped").
+        self.stop_request = threading.Event()
+        self.stop_reason = "operator"
+
+    def link_lost(self) -> str | None:
+        """Why the device's link is gone (a read or write failed), or None while it is up."""
+        dev = self.device
+        if getattr(dev, "connected", True):
+            return None
+        why = getattr(dev, "last_error", None) or "the link is down"
+        return f"the device was lost: {why}"
 
     @property
     def n(self) -> int:
@@ -229,13 +257,16 @@ class RealtimeRunner:
                 return got
         return dev.read()
 
-    def operator_reset(self) -> bool:
-        """Between movements, after a trip: reset the device's own latch (if it has one), show
-        the supervisor a fresh sample with no command, and reset it; True when every unit is OK.
-        False when the cause persists (the device or the supervisor refuses)."""
+    def operator_reset(self) -> str | None:
+        """Between movements, after a trip: wait out a fade, check that the cause is gone, reset
+        the device's own latch (if it has one) and the supervisor. None when every unit is OK
+        again, else why the reset was not done (the cause persists). Raises DeviceLostError when the
+        link is gone."""
         sup, dev = self.supervisor, self.device
         if not np.any(sup.state != 0):
-            return True
+            return None
+        if lost := self.link_lost():
+            raise DeviceLostError(lost)
         code = self._idle_tick()
         # a unit still fading cannot be reset: let the fade finish (zero command, fresh samples)
         fading = (int(SupervisorState.FADING_STOP), int(SupervisorState.FAULT_FADING))
@@ -246,20 +277,74 @@ class RealtimeRunner:
         if code and hasattr(dev, "reset_fault"):
             try:
                 dev.reset_fault()
-            except RuntimeError:  # refused: the device's cause persists
-                return False
-            self._idle_tick()
+            except RuntimeError as exc:  # refused, or no answer: the device's cause persists
+                if lost := self.link_lost():
+                    raise DeviceLostError(lost) from exc
+                return f"the device did not reset its fault: {exc}"
+        if why := self.link_problem(RESET_PROBE_TICKS):
+            return why
         try:
             sup.reset()
-        except RuntimeError:
-            return False
-        return True
+        except RuntimeError as exc:
+            return str(exc)
+        return None
+
+    def link_problem(self, ticks: int) -> str | None:
+        """Run ``ticks`` idle supervisor ticks on fresh samples; why the link or the sensor is
+        not fit for powered control (a sample not within the watchdog's budget, NaN, a frozen
+        stream, a fault the device still reports), or None. Raises DeviceLostError."""
+        dev, sup = self.device, self.supervisor
+        budget = float(np.min(sup.limits.watchdog_timeout_s))
+        waits = hasattr(dev, "wait_sample")
+        for _ in range(ticks):
+            if waits:
+                if self.config.pace == "device":
+                    dev.stop()
+                sample = dev.wait_sample(budget)
+            else:
+                time.sleep(self.dt_s)
+                sample = dev.read()
+            if lost := self.link_lost():
+                raise DeviceLostError(lost)
+            if sample is None:
+                return (
+                    f"no sample came within the watchdog's {budget * 1e3:.0f} ms: the link has "
+                    "not recovered"
+                )
+            age = self.clock() - sample.t_s
+            code = self._supervise_idle(sample)
+            if age > budget:
+                return (
+                    f"the device's samples arrive {age * 1e3:.0f} ms late, over the watchdog's "
+                    f"{budget * 1e3:.0f} ms: the link is still late"
+                )
+            finite = np.all(np.isfinite(sample.position_rad)) and np.all(
+                np.isfinite(sample.velocity_rad_s)
+            )
+            if not finite:
+                return "the sensor still reads NaN: check the encoder and its cable"
+            if code == STALLED_SENSOR:
+                return "the sensor stream is still frozen: check the encoder"
+            if code:
+                return f"the device still reports a fault of its own (code {code})"
+        return None
 
     def _idle_tick(self) -> int:
         """One supervisor tick between movements: a fresh sample, no command; the device's
         fault code it reported."""
+        return self._supervise_idle(self.fresh_sample())
+
+    def start_angle(self) -> np.ndarray:
+        """Where the joint is before a movement: one idle supervisor tick on a fresh sample
+        (a NaN sensor or a stale sample trips the supervisor here, between movements), rad."""
+        if lost := self.link_lost():
+            raise DeviceLostError(lost)
         sample = self.fresh_sample()
-        code = device_fault(sample, self.device)
+        self._supervise_idle(sample)
+        return np.asarray(sample.position_rad, dtype=np.float64)
+
+    def _supervise_idle(self, sample: Any) -> int:
+        code = device_fault(sample, self.device, self.stall(sample))
         t = max(self.now(), self.t_s)
         self.supervisor.filter(
             t, sample.t_s - self.origin, sample.position_rad, sample.velocity_rad_s,
@@ -329,6 +414,8 @@ class RealtimeRunner:
             raise box["error"]
         done = box["done"]
         result = MovementResult(started_s=started, ended_s=self.t_s, movement_s=done * self.dt_s)
+        result.ended_by = box.get("ended_by", "time")
+        result.problem = box.get("problem")
         if rec is not None:
             result.ticks = {"time_s": np.repeat(box["times"][:done, None], self.n, axis=1)}
             result.ticks.update({name: rec[i, :done] for i, name in enumerate(RECORD_ROWS)})
@@ -393,9 +480,23 @@ class RealtimeRunner:
             dev.stop()
             got = dev.wait_sample(cfg.sample_timeout_s)
             sample, primed = (got, True) if got is not None else (sample, False)
+        stopping = False
         for k in range(n_ticks):
             if stop_when is not None and k and k % check_every == 0 and stop_when():
+                box["ended_by"] = "stop_when"
                 break
+            if k and not getattr(dev, "connected", True):  # unplugged, or its process died
+                box["ended_by"], box["problem"] = "lost", self.link_lost()
+                break
+            state = sup.state
+            if k and state.any():
+                off = (state == _STOPPED) | (state == _FAULT)
+                if off.all():  # every unit has faded to zero and latched: the robot is off
+                    box["ended_by"] = "stopped" if stopping else "fault"
+                    break
+            if not stopping and self.stop_request.is_set():
+                sup.stop(self.stop_reason)  # an operator stop, with its fade (not an e-stop)
+                stopping = True
             deadline = t0 + k * dt
             if cfg.pace == "clock":
                 started = sleep_until(deadline, cfg.spin_s, perf)
@@ -444,6 +545,8 @@ class RealtimeRunner:
         box["times"] = times
         box["last_position"] = np.asarray(sample.position_rad, dtype=np.float64)
 
+
+_STOPPED, _FAULT = int(SupervisorState.STOPPED), int(SupervisorState.FAULT)
 
 #: Code of a stalled sensor stream (found by the host; after the protocol's DeviceFault codes).
 STALLED_SENSOR = 7

@@ -49,6 +49,10 @@ class MovementResult:
     patient: dict[str, NDArray[Any]] = field(default_factory=dict)
     controller: dict[str, NDArray[Any]] = field(default_factory=dict)
     events: list[SupervisorEvent] = field(default_factory=list)
+    #: why it ended: "time" (its duration), "stop_when", or on a real-time device "fault"
+    #: (every unit latched and faded), "lost" (the device's link is gone), "stopped" (operator)
+    ended_by: str = "time"
+    problem: str | None = None  # for "lost": what happened to the link
 
 
 class SimRunner:

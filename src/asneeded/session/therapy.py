@@ -5,6 +5,16 @@ block (robot unpowered), then training with the AAN or ST controller until the D
 session budget runs out. The virtual patient's state and the controller's learned state carry
 from session to session through the store (patient attributes and trial controller states), so a
 programme can be continued later. Times are simulated time.
+
+A session's stored status is the truth. Every movement (calibration, evaluation, training) is
+recorded with the supervisor's events, so a fault is an event wherever it happens. Before each
+movement the simulated operator checks the robot: after a fault it resets once the cause is gone
+and gives up after :data:`RESET_TRIES` refused resets, :data:`RESET_RETRY_S` apart; a device
+whose link is lost ends the session at once. Either way the session ends "aborted", with an
+event (kind "session", cause "aborted") that says why, every completed trial kept, the movement
+in progress recorded as ``interrupted-<kind>``, and :class:`SessionAbortedError` raised to the
+caller.
+An operator stop (``stop`` set, e.g. by Ctrl-C or SIGTERM) ends it the same way.
 """
 
 from __future__ import annotations
@@ -13,6 +23,8 @@ import contextlib
 import json
 import math
 import tempfile
+import threading
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -31,6 +43,7 @@ from asneeded.devices.base import Device
 from asneeded.devices.sim import SimDevice, mahi_info
 from asneeded.models.joint_patient import JointPatientParams, JointPatients, JointPatientState
 from asneeded.models.joint_presets import get_preset
+from asneeded.session.errors import DeviceLostError, SessionAbortedError
 from asneeded.session.protocols import (
     DOFS,
     ProtocolParams,
@@ -53,6 +66,14 @@ __all__ = ["DeviceFactory", "SessionReport", "TherapyConfig", "run_programme", "
 DeviceFactory = Callable[[str, str, int, str], contextlib.AbstractContextManager[Device]]
 
 CONTROLLERS = ("aan", "st")
+#: The simulated operator's resets after a fault: refused this many times in a row (the cause
+#: persists), the session is given up (aborted, FAULT_PERSISTS).
+RESET_TRIES = 3
+#: Wall-clock time between two resets on a real-time device, s (the simulation does not wait:
+#: its causes do not change with wall time).
+RESET_RETRY_S = 1.0
+#: The largest seed of a programme (session k uses seed + k; the devices seed * 16 + DOF).
+MAX_SEED = 2**32 - 1
 
 
 @dataclass(frozen=True)
@@ -122,6 +143,7 @@ class SessionReport:
     number: int
     dofs: list[DofReport]
     timing: dict[str, dict[str, float]] = field(default_factory=dict)  # per DOF, real time
+    patient_code: str = ""
 
 
 def _summary(res: MovementResult, extra: dict[str, Any]) -> dict[str, Any]:
@@ -129,6 +151,8 @@ def _summary(res: MovementResult, extra: dict[str, Any]) -> dict[str, Any]:
     out.update({f"controller_{k}": json_value(v[0]) for k, v in res.controller.items()})
     out.update({k: json_value(v) for k, v in extra.items()})
     out["faults"] = sum(1 for e in res.events if e.is_fault)
+    if res.ended_by != "time":
+        out["ended_by"] = res.ended_by
     return out
 
 
@@ -155,6 +179,7 @@ class _Dof:
         ctrl_state: dict | None,
         device: Device | None = None,
         realtime: RealtimeConfig | None = None,
+        stop: threading.Event | None = None,
     ) -> None:
         self.dof = dof
         self.patients: JointPatients | None = None
@@ -197,6 +222,8 @@ class _Dof:
             )
         else:
             self.runner = RealtimeRunner(device, self.controller, self.supervisor, realtime)
+            if stop is not None:
+                self.runner.stop_request = stop
 
     def run(
         self,
@@ -226,37 +253,35 @@ class _Dof:
             if journal is not None:
                 journal.close()  # record_trial deletes it once the trial is in the store
 
-    def angle_rad(self) -> np.ndarray:
-        """Where the joint is now (the simulated limb, or the device's latest sample), rad."""
+    def start_angle(self) -> np.ndarray:
+        """Where the joint is before a movement, rad: the simulated limb, or the device's fresh
+        sample after an idle supervisor tick (a NaN or stale sample trips the supervisor)."""
         if self.patients is not None:
             return self.patients.angle_rad
-        angle = np.asarray(self.runner.fresh_sample().position_rad, dtype=np.float64)
-        if not np.all(np.isfinite(angle)):
-            raise RuntimeError(
-                f"the {self.dof} device reports no angle (no sample, or a sensor fault): "
-                "check the connection and the encoder"
-            )
-        return angle
+        assert isinstance(self.runner, RealtimeRunner)
+        return self.runner.start_angle()
 
-    def reset_if_faulted(self) -> bool:
-        """The simulated operator: after a latched fault, reset once the cause has cleared.
+    @property
+    def faulted(self) -> bool:
+        return bool(np.any(self.supervisor.state != 0))
 
-        Between movements the controller is idle: the supervisor first sees one sample with no
-        command, so a command left over from the stopped movement does not block the reset."""
-        if np.any(self.supervisor.state != 0):
-            if isinstance(self.runner, RealtimeRunner):
-                return self.runner.operator_reset()
-            sample = self.device.read()
-            t, sample_t = self.runner.t_s, sample.t_s
-            self.supervisor.filter(
-                t, sample_t, sample.position_rad, sample.velocity_rad_s, np.zeros(1)
-            )
-            try:
-                self.supervisor.reset()
-                return True
-            except RuntimeError:
-                return False
-        return False
+    def operator_reset(self) -> str | None:
+        """The simulated operator resets the supervisor (and the device's latch) once the cause
+        is gone; None when done, else why not. Between movements the controller is idle: the
+        supervisor first sees one sample with no command, so a command left over from the
+        stopped movement does not block the reset. Raises DeviceLostError."""
+        if not self.faulted:
+            return None
+        if isinstance(self.runner, RealtimeRunner):
+            return self.runner.operator_reset()
+        sample = self.device.read()
+        t, sample_t = self.runner.t_s, sample.t_s
+        self.supervisor.filter(t, sample_t, sample.position_rad, sample.velocity_rad_s, np.zeros(1))
+        try:
+            self.supervisor.reset()
+        except RuntimeError as exc:
+            return str(exc)
+        return None
 
 
 def _warm_up(cfg: TherapyConfig) -> None:
@@ -275,6 +300,90 @@ def _warm_up(cfg: TherapyConfig) -> None:
     ctrl.end_trial(learn=False)
 
 
+def _record_events(store: Store, session_id: int, index: int, res: MovementResult) -> None:
+    """The supervisor's events of one movement, whatever its kind (powered or not)."""
+    for e in res.events:
+        store.record_event(
+            session_id,
+            e.time_s,
+            e.kind.name.lower(),
+            e.cause.name,
+            {"message": e.message},
+            trial_index=index,
+        )
+
+
+def _record_movement(
+    store: Store,
+    session_id: int,
+    index: int,
+    d: _Dof,
+    kind: str,
+    res: MovementResult,
+    extra: dict[str, Any],
+    controller_state: dict[str, Any] | None,
+) -> None:
+    """Record one movement: its events, then its trial. A movement the device's loss or an
+    operator stop cut short is kept as ``interrupted-<kind>`` (no controller state: it taught
+    the controller nothing), and the session is then given up (SessionAbortedError)."""
+    _record_events(store, session_id, index, res)
+    cut = res.ended_by in ("lost", "stopped")
+    summary = _summary(res, extra)
+    if cut:
+        summary.update(interrupted=True, completed=False)
+    store.record_trial(
+        session_id,
+        index,
+        dof=d.dof,
+        kind=f"interrupted-{kind}" if cut else kind,
+        started_s=res.started_s,
+        ended_s=max(res.ended_s, res.started_s),
+        summary=summary,
+        controller_state=None if cut else controller_state,
+        ticks=_ticks(res),
+    )
+    if res.ended_by == "lost":
+        raise DeviceLostError(res.problem or "the device was lost")
+    if res.ended_by == "stopped":
+        raise SessionAbortedError("the operator stopped the session", "OPERATOR_STOP")
+
+
+def _ready(
+    store: Store, session_id: int, index: int, d: _Dof, stop: threading.Event | None
+) -> float:
+    """Before a movement: the operator's stop honoured, the robot reset if it faulted (only once
+    the cause is gone, :data:`RESET_TRIES` tries), the start angle (rad) finite."""
+    refused: list[str] = []
+    while True:
+        if stop is not None and stop.is_set():
+            raise SessionAbortedError("the operator stopped the session", "OPERATOR_STOP")
+        angle = d.start_angle()
+        if not d.faulted and np.all(np.isfinite(angle)):
+            return float(angle[0])
+        if not d.faulted:  # a NaN angle the supervisor has not judged yet: one more look
+            angle = d.start_angle()
+            if not d.faulted and np.all(np.isfinite(angle)):
+                return float(angle[0])
+        if len(refused) >= RESET_TRIES:
+            raise SessionAbortedError(
+                f"the {d.dof} robot stayed in fault: {RESET_TRIES} resets were refused "
+                f"({refused[-1]})",
+                "FAULT_PERSISTS",
+            )
+        why = d.operator_reset()
+        t = d.runner.t_s
+        if why is None and not d.faulted:
+            store.record_event(session_id, t, "supervisor", "operator reset", trial_index=index)
+            continue
+        why = why or "a fault is still latched"
+        refused.append(why)
+        store.record_event(
+            session_id, t, "supervisor", "reset refused", {"message": why}, trial_index=index
+        )
+        if isinstance(d.runner, RealtimeRunner) and len(refused) < RESET_TRIES:
+            time.sleep(RESET_RETRY_S)
+
+
 def _unpowered(
     store: Store,
     session_id: int,
@@ -286,22 +395,13 @@ def _unpowered(
     outward: bool,
     duration_s: float,
     rom: float,
+    stop: threading.Event | None = None,
 ) -> MovementResult:
     """One movement with the robot unpowered (calibration, evaluation), recorded as a trial."""
-    spec = TrialSpec(d.angle_rad(), target, outward, rom)
+    spec = TrialSpec(_ready(store, session_id, index, d, stop), target, outward, rom)
     # always recorded: the unpowered movements are the session's measurements (metrics)
     res = d.run(store, session_id, index, kind, spec, duration_s, powered=False, record=True)
-    store.record_trial(
-        session_id,
-        index,
-        dof=d.dof,
-        kind=kind,
-        started_s=res.started_s,
-        ended_s=res.ended_s,
-        summary=_summary(res, {"target_rad": target}),
-        controller_state=None,
-        ticks=_ticks(res),
-    )
+    _record_movement(store, session_id, index, d, kind, res, {"target_rad": target}, None)
     return res
 
 
@@ -323,7 +423,7 @@ def _therapist_sets_thresholds(store: Store, patient_code: str, dofs: dict[str, 
 
 def run_session(
     store: Store,
-    patient_code: str,
+    patient_code: str | None,
     cfg: TherapyConfig,
     *,
     number: int,
@@ -331,22 +431,35 @@ def run_session(
     on_movement: Callable[[str, int], None] | None = None,
     device: DeviceFactory | None = None,
     realtime: RealtimeConfig | None = None,
+    preset: str | None = None,
+    stop: threading.Event | None = None,
 ) -> SessionReport:
     """Run one session of the programme for a stored (virtual) patient; return its report.
 
-    ``device`` opens each DOF's device (default: the simulated MAHI Exo-II on the fused loop,
-    simulated time); the movements then run on :class:`RealtimeRunner` with ``realtime``, and
-    each DOF's tick timing is recorded with the session (an event "timing") and reported.
+    ``patient_code`` None: a new patient of ``preset``, stored only once its devices are open
+    (a run refused before it starts leaves nothing behind). ``device`` opens each DOF's device
+    (default: the simulated MAHI Exo-II on the fused loop, simulated time); the movements then
+    run on :class:`RealtimeRunner` with ``realtime``, and each DOF's tick timing is recorded
+    with the session (an event "timing") and reported. The patient's lease is held throughout:
+    a second session of the same patient is refused (PatientBusyError). ``stop``: set it to
+    stop the session (an operator stop; SessionAbortedError).
     """
     seeded: dict[str, str] = {}  # the state files as written for the devices, per DOF
-    with tempfile.TemporaryDirectory(prefix="asneeded-") as states_dir:
-        with contextlib.ExitStack() as stack:
-            report = _run_session(
-                stack, store, patient_code, cfg, number, seed, on_movement, device, realtime,
-                Path(states_dir), seeded,
-            )  # fmt: skip
-        # the devices are closed: each emulator has written its virtual patient's state
-        _carry_device_patients(store, patient_code, cfg, Path(states_dir), seeded)
+    created: list[str] = []  # the new patient's code, once stored
+    lease = store.lease_patient(patient_code) if patient_code else contextlib.nullcontext()
+    with lease, tempfile.TemporaryDirectory(prefix="asneeded-") as states_dir:
+        try:
+            with contextlib.ExitStack() as stack:
+                report = _run_session(
+                    stack, store, patient_code, preset, cfg, number, seed, on_movement, device,
+                    realtime, Path(states_dir), seeded, stop, created,
+                )  # fmt: skip
+        finally:
+            # the devices are closed: each emulator has written its virtual patient's state
+            # (kept after an aborted session too: the patient did those movements)
+            code = patient_code or (created[0] if created else None)
+            if code is not None:
+                _carry_device_patients(store, code, cfg, Path(states_dir), seeded)
     return report
 
 
@@ -374,7 +487,8 @@ def _carry_device_patients(
 def _run_session(
     stack: contextlib.ExitStack,
     store: Store,
-    patient_code: str,
+    patient_code: str | None,
+    new_preset: str | None,
     cfg: TherapyConfig,
     number: int,
     seed: int,
@@ -383,18 +497,27 @@ def _run_session(
     realtime: RealtimeConfig | None,
     states_dir: Path,
     seeded: dict[str, str],
+    stop: threading.Event | None,
+    created: list[str],
 ) -> SessionReport:
-    patient = store.get_patient(patient_code)
-    if patient.preset is None:
-        raise ParameterError(f"patient {patient_code} has no virtual-patient preset to simulate")
-    preset = get_preset(patient.preset)
-    states = (patient.attributes or {}).get("virtual_patient", {})
+    if patient_code is not None:
+        patient = store.get_patient(patient_code)
+        if patient.preset is None:
+            raise ParameterError(
+                f"patient {patient_code} has no virtual-patient preset to simulate"
+            )
+        preset_name, states = patient.preset, (patient.attributes or {}).get("virtual_patient", {})
+    elif new_preset is None:
+        raise ParameterError("give a patient preset or a stored patient code")
+    else:
+        preset_name, states = new_preset, {}
+    preset = get_preset(preset_name)
     manifest = {
         "software": {"package": "asneeded", "version": asneeded.__version__},
         "device": {"kind": "sim-mahi-exo-ii", "rate_hz": 1000.0},  # replaced below for a device
         "controller": {"kind": cfg.controller},
         "protocol": asdict(cfg.protocol),
-        "patient": {"preset": patient.preset},
+        "patient": {"preset": preset_name},
         "session_number": number,
         "seed": seed,
         "dofs": list(cfg.dofs),
@@ -409,7 +532,7 @@ def _run_session(
             if states.get(dof) is not None:
                 seeded[dof] = json.dumps(states[dof])
                 state_file.write_text(seeded[dof])
-            dev = stack.enter_context(device(dof, patient.preset, seed * 16 + k, str(state_file)))
+            dev = stack.enter_context(device(dof, preset_name, seed * 16 + k, str(state_file)))
             info = dev.info
             manifest["device"] = {"kind": info.name, "rate_hz": info.rate_hz, "real_time": True}
         dofs[dof] = _Dof(
@@ -418,20 +541,24 @@ def _run_session(
             states.get(dof),
             seed * 16 + k,
             cfg,
-            store.last_controller_state(patient_code, dof),
+            store.last_controller_state(patient_code, dof) if patient_code else None,
             dev,
             realtime,
+            stop,
         )
     for d in dofs.values():
         if isinstance(d.runner, RealtimeRunner):  # session time 0 on the host's monotonic clock
             manifest["device"].setdefault("monotonic_origin_s", {})[d.dof] = d.runner.origin
-    if cfg.controller == "st":
+    if cfg.controller == "st" and patient_code is not None:
         _therapist_sets_thresholds(store, patient_code, dofs)
     manifest["supervisor"] = {d: x.supervisor.limits.to_dict() for d, x in dofs.items()}
     if cfg.controller == "aan":
         manifest["controller"]["params"] = {d: asdict(x.controller.params) for d, x in dofs.items()}
     else:
         manifest["controller"]["params"] = {d: asdict(x.controller.params) for d, x in dofs.items()}
+    if patient_code is None:  # everything is ready: only now is the new patient stored
+        patient_code = store.new_patient(preset=preset_name)
+        created.append(patient_code)
     session_id = store.start_session(patient_code, manifest)
     index = 0
     reports = []
@@ -440,130 +567,151 @@ def _run_session(
     try:
         for dof, d in dofs.items():
             rep = DofReport(dof, (math.degrees(d.rom[0]), math.degrees(d.rom[1])))
-            used = 0.0
-            lo, hi = d.rom
-            # range-of-motion calibration: to each comfortable extreme, robot unpowered
-            reached = []
-            for target, out in ((hi, True), (lo, False)):
-                res = _unpowered(
-                    store,
-                    session_id,
-                    index,
-                    d,
-                    cfg,
-                    "calibration",
-                    target,
-                    out,
-                    p.calibration_s,
-                    hi - lo,
-                )
-                angle = res.ticks["true_angle_rad"][:, 0] if res.ticks else d.angle_rad()
-                if not np.any(np.isfinite(angle)):  # a real device: the measured angle
-                    angle = res.ticks["position_rad"][:, 0]
-                reached.append(float(np.max(angle) if out else np.min(angle)))
-                index += 1
-                used += p.calibration_s + p.inter_trial_s
-            rep.rom_deg = (math.degrees(reached[1]), math.degrees(reached[0]))
-            if reached[0] - reached[1] > 0.25 * (hi - lo):  # targets from the measured range
-                lo, hi = reached[1], reached[0]
-            for mv in evaluation_movements(dof, lo, hi, p):
-                _unpowered(
-                    store,
-                    session_id,
-                    index,
-                    d,
-                    cfg,
-                    "evaluation",
-                    mv.target_rad,
-                    mv.outward,
-                    cfg.evaluation_s,
-                    hi - lo,
-                )
-                index += 1
-                used += cfg.evaluation_s + p.inter_trial_s
-            kds, triggered = [], []
-            for mv in training_movements(dof, lo, hi, p):
-                if isinstance(d.controller, AANController):
-                    duration = float(d.controller.t_end[0]) + cfg.hold_s
-                else:
-                    duration = cfg.st_wait_s + d.controller.params.t_st + cfg.hold_s
-                if used + duration > per_dof_s:
-                    break
-                if d.reset_if_faulted():
-                    store.record_event(
-                        session_id, d.runner.t_s, "supervisor", "operator reset", trial_index=index
-                    )
-                spec = TrialSpec(d.angle_rad(), mv.target_rad, mv.outward, hi - lo)
-                stop = None
-                if isinstance(d.controller, STController):
-                    ctrl = d.controller
-
-                    def stop(ctrl: STController = ctrl) -> bool:  # carried, then held a while
-                        carried = ctrl.state[ST_TAU] - ctrl.state[ST_TRIG] - ctrl.params.t_st
-                        return bool(np.all(carried >= cfg.hold_s))
-
-                res = d.run(
-                    store, session_id, index, "training", spec, duration,
-                    record=cfg.record_ticks, stop_when=stop,
-                )  # fmt: skip
-                duration = res.movement_s  # ticks x period: the budget counts movement time
-                for e in res.events:
-                    store.record_event(
-                        session_id,
-                        e.time_s,
-                        e.kind.name.lower(),
-                        e.cause.name,
-                        {"message": e.message},
-                        trial_index=index,
-                    )
-                extra: dict[str, Any] = {"target_rad": mv.target_rad, "outward": mv.outward}
-                if isinstance(d.controller, AANController):
-                    kds.append(float(res.controller["kd"][0]))
-                    done = bool(res.patient["reached"][0])
-                else:
-                    done = bool(res.controller["triggered"][0])
-                    triggered.append(done)
-                extra["completed"] = done
-                store.record_trial(
-                    session_id,
-                    index,
-                    dof=dof,
-                    kind="training",
-                    started_s=res.started_s,
-                    ended_s=res.ended_s,
-                    summary=_summary(res, extra),
-                    controller_state=d.controller.state_dict(),
-                    ticks=_ticks(res),
-                )
-                index += 1
-                used += duration + p.inter_trial_s
-                rep.repetitions += 1
-                rep.completed += int(done)
-                rep.faults += sum(1 for e in res.events if e.is_fault)
-                if on_movement is not None:
-                    on_movement(dof, rep.repetitions)
-            if isinstance(d.controller, AANController):
-                rep.mean_kd = float(np.mean(kds)) * math.pi / 180 if kds else math.nan
-                rep.final_t_end_s = float(d.controller.t_end[0])
-            else:
-                rep.final_f_th_nm = float(d.controller.f_th[0])
             reports.append(rep)
-    except BaseException:
-        store.end_session(session_id, status="aborted")
+            index = _run_dof(store, session_id, index, d, cfg, per_dof_s, rep, on_movement, stop)
+    except SessionAbortedError as exc:
+        _abort(store, session_id, dofs, exc)
+        raise
+    except BaseException as exc:
+        with contextlib.suppress(Exception):  # the store may be what failed
+            why = f"the session stopped on an error: {type(exc).__name__}: {exc}"
+            store.record_event(session_id, _now(dofs), "session", "aborted", {"message": why})
+        with contextlib.suppress(Exception):
+            store.end_session(session_id, status="aborted")
         raise
     # the patient rests until the next session; its model state carries over
     new_states = dict(states)
-    timing = {}
+    timing = _record_timing(store, session_id, dofs)
     for dof, d in dofs.items():
         if d.patients is not None:
             d.patients.end_session(rest_hours=48.0)
             new_states[dof] = d.patients.state.to_dict()
-        if isinstance(d.runner, RealtimeRunner):
-            timing[dof] = d.runner.timing.summary()
-            store.record_event(session_id, d.runner.t_s, "timing", dof, {**timing[dof], "dof": dof})
     store.update_attributes(patient_code, {"virtual_patient": new_states})
     store.end_session(session_id)
-    return SessionReport(session_id, number, reports, timing)
+    return SessionReport(session_id, number, reports, timing, patient_code)
+
+
+def _now(dofs: dict[str, _Dof]) -> float:
+    """The session's clock now (the latest of its DOFs' runners), s."""
+    return max((d.runner.t_s for d in dofs.values()), default=0.0)
+
+
+def _record_timing(store: Store, session_id: int, dofs: dict[str, _Dof]) -> dict[str, Any]:
+    timing = {}
+    for dof, d in dofs.items():
+        if isinstance(d.runner, RealtimeRunner) and d.runner.timing.ticks:
+            timing[dof] = d.runner.timing.summary()
+            store.record_event(session_id, d.runner.t_s, "timing", dof, {**timing[dof], "dof": dof})
+    return timing
+
+
+def _abort(store: Store, session_id: int, dofs: dict[str, _Dof], exc: SessionAbortedError) -> None:
+    """Store an aborted session as it is: the loss of the device as a fault event, the reason
+    as a session event, the tick timing so far, the status "aborted"."""
+    t = _now(dofs)
+    with contextlib.suppress(Exception):  # the store may be what failed: the status matters most
+        if exc.cause == "DEVICE_LOST":
+            store.record_event(session_id, t, "fault", "DEVICE_LOST", {"message": exc.reason})
+        detail = {"message": exc.reason, "cause": exc.cause}
+        if exc.signal:
+            detail["signal"] = exc.signal
+        store.record_event(session_id, t, "session", "aborted", detail)
+        _record_timing(store, session_id, dofs)
+    store.end_session(session_id, status="aborted")
+
+
+def _run_dof(
+    store: Store,
+    session_id: int,
+    index: int,
+    d: _Dof,
+    cfg: TherapyConfig,
+    per_dof_s: float,
+    rep: DofReport,
+    on_movement: Callable[[str, int], None] | None,
+    stop: threading.Event | None,
+) -> int:
+    """One DOF's blocks: calibration, evaluation, training; returns the next trial index."""
+    p = cfg.protocol
+    dof = d.dof
+    used = 0.0
+    lo, hi = d.rom
+    # range-of-motion calibration: to each comfortable extreme, robot unpowered
+    reached = []
+    for target, out in ((hi, True), (lo, False)):
+        res = _unpowered(
+            store, session_id, index, d, cfg, "calibration", target, out, p.calibration_s,
+            hi - lo, stop,
+        )  # fmt: skip
+        angle = res.ticks["true_angle_rad"][:, 0] if res.ticks else d.start_angle()
+        if not np.any(np.isfinite(angle)):  # a real device: the measured angle
+            angle = res.ticks["position_rad"][:, 0]
+        ok = angle[np.isfinite(angle)]
+        if ok.size:
+            reached.append(float(np.max(ok) if out else np.min(ok)))
+        else:  # the sensor gave nothing (a faulted movement): keep the nominal extreme
+            reached.append(target)
+        index += 1
+        used += p.calibration_s + p.inter_trial_s
+    rep.rom_deg = (math.degrees(reached[1]), math.degrees(reached[0]))
+    if reached[0] - reached[1] > 0.25 * (hi - lo):  # targets from the measured range
+        lo, hi = reached[1], reached[0]
+    for mv in evaluation_movements(dof, lo, hi, p):
+        res = _unpowered(
+            store, session_id, index, d, cfg, "evaluation", mv.target_rad, mv.outward,
+            cfg.evaluation_s, hi - lo, stop,
+        )  # fmt: skip
+        rep.faults += sum(1 for e in res.events if e.is_fault)
+        index += 1
+        used += cfg.evaluation_s + p.inter_trial_s
+    kds = []
+    for mv in training_movements(dof, lo, hi, p):
+        if isinstance(d.controller, AANController):
+            duration = float(d.controller.t_end[0]) + cfg.hold_s
+        else:
+            duration = cfg.st_wait_s + d.controller.params.t_st + cfg.hold_s
+        if used + duration > per_dof_s:
+            break
+        spec = TrialSpec(
+            _ready(store, session_id, index, d, stop), mv.target_rad, mv.outward, hi - lo
+        )
+        stop_when = None
+        if isinstance(d.controller, STController):
+            ctrl = d.controller
+
+            def stop_when(ctrl: STController = ctrl) -> bool:  # carried, then held a while
+                carried = ctrl.state[ST_TAU] - ctrl.state[ST_TRIG] - ctrl.params.t_st
+                return bool(np.all(carried >= cfg.hold_s))
+
+        res = d.run(
+            store, session_id, index, "training", spec, duration,
+            record=cfg.record_ticks, stop_when=stop_when,
+        )  # fmt: skip
+        duration = res.movement_s  # ticks x period: the budget counts movement time
+        extra: dict[str, Any] = {"target_rad": mv.target_rad, "outward": mv.outward}
+        if isinstance(d.controller, AANController):
+            kds.append(float(res.controller["kd"][0]))
+            done = bool(res.patient["reached"][0])
+        else:
+            done = bool(res.controller["triggered"][0])
+        faults = sum(1 for e in res.events if e.is_fault)
+        extra["completed"] = done and res.ended_by in ("time", "stop_when")
+        rep.faults += faults
+        _record_movement(
+            store, session_id, index, d, "training", res, extra, d.controller.state_dict()
+        )
+        index += 1
+        used += duration + p.inter_trial_s
+        rep.repetitions += 1
+        rep.completed += int(extra["completed"])
+        if on_movement is not None:
+            on_movement(dof, rep.repetitions)
+    if isinstance(d.controller, AANController):
+        rep.mean_kd = float(np.mean(kds)) * math.pi / 180 if kds else math.nan
+        rep.final_t_end_s = float(d.controller.t_end[0])
+    else:
+        rep.final_f_th_nm = float(d.controller.f_th[0])
+    return index
 
 
 def run_programme(
@@ -578,17 +726,26 @@ def run_programme(
     on_movement: Callable[[str, int], None] | None = None,
     device: DeviceFactory | None = None,
     realtime: RealtimeConfig | None = None,
+    stop: threading.Event | None = None,
 ) -> list[SessionReport]:
-    """Run ``sessions`` sessions for a new patient of ``preset`` (or a stored patient)."""
-    if sessions < 1:
-        raise ParameterError(f"sessions must be >= 1, got {sessions}")
+    """Run ``sessions`` sessions for a new patient of ``preset`` (or a stored patient).
+
+    The new patient is stored with its first session, once the devices are open, so a run
+    refused before it starts leaves nothing behind. A session that cannot go on raises
+    :class:`SessionAbortedError` (the sessions before it are kept); ``stop`` stops the programme.
+    """
+    if isinstance(sessions, bool) or not isinstance(sessions, int) or sessions < 1:
+        raise ParameterError(f"sessions must be a whole number >= 1, got {sessions!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        raise ParameterError(f"seed must be a whole number from 0 to {MAX_SEED}, got {seed!r}")
     if patient_code is None:
         if preset is None:
             raise ParameterError("give a patient preset or a stored patient code")
         get_preset(preset)  # a clear error for an unknown preset, before anything is stored
-        patient_code = store.new_patient(preset=preset)
-    done = len(store.list_sessions(patient_code))
-    reports = []
+        done = 0
+    else:
+        done = len(store.list_sessions(patient_code))
+    reports: list[SessionReport] = []
     for k in range(sessions):
         rep = run_session(
             store,
@@ -599,7 +756,10 @@ def run_programme(
             on_movement=on_movement,
             device=device,
             realtime=realtime,
+            preset=preset,
+            stop=stop,
         )
+        patient_code = rep.patient_code
         reports.append(rep)
         if on_session is not None:
             on_session(rep)

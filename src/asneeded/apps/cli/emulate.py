@@ -33,9 +33,11 @@ from asneeded.models.joint_presets import preset_names
 __all__ = ["emulate", "run_command"]
 
 _INJECT_HELP = (
-    "A fault to inject, KIND[=VALUE]\\[@SECONDS] (seconds of device time; repeatable): "
-    "drop=P, corrupt=P, duplicate=P, delay=MS, jump=RAD, nan, stall, silence, disconnect; "
-    "e.g. nan@2, drop=0.3."
+    "A fault to inject, KIND[=VALUE]\\[@WHEN]\\[/SECONDS] (repeatable): drop=P, corrupt=P, "
+    "duplicate=P, delay=MS, jump=RAD, nan, stall, silence, disconnect, crash (the emulator's "
+    "process kills itself); WHEN is SECONDS of device time, mN+SECONDS (after movement N "
+    "begins) or endN (when movement N ends); /SECONDS clears it after that long; e.g. nan@2, "
+    "drop=1@m12+0.5/0.3, stall@end10."
 )
 _COMMANDS_HELP = (
     "commands: drop P | corrupt P | duplicate P | delay MS | jump RAD | nan | stall | silence | "
@@ -153,6 +155,7 @@ def emulate(
         device_checks=device_checks,
         injections=tuple(Injection.parse(spec) for spec in inject),
         patient_state_file=patient_state,
+        allow_crash=True,  # a process of its own: a crash injection kills only the emulator
     )
     emu = Emulator(cfg)
     port = emu.open()

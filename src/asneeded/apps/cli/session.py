@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import signal
+import threading
+from collections.abc import Iterator
 from enum import StrEnum
 from pathlib import Path
 from typing import Any
@@ -16,8 +20,9 @@ from rich.table import Table
 
 from asneeded._validation import ParameterError
 from asneeded.models.joint_presets import preset_names
-from asneeded.session.protocols import DOFS, ProtocolParams
-from asneeded.session.therapy import SessionReport, TherapyConfig, run_programme
+from asneeded.session.errors import SessionAbortedError
+from asneeded.session.protocols import DOFS, MAX_SESSION_MINUTES, ProtocolParams
+from asneeded.session.therapy import MAX_SEED, SessionReport, TherapyConfig, run_programme
 from asneeded.store import Store
 
 session_app = typer.Typer(
@@ -25,6 +30,7 @@ session_app = typer.Typer(
 )
 sessions_app = typer.Typer(help="List recorded sessions.", no_args_is_help=True)
 console = Console()
+err = Console(stderr=True)
 
 Controller = StrEnum("Controller", {"aan": "aan", "st": "st", "fsr": "fsr"})
 _DEVICE_HELP = (
@@ -100,6 +106,71 @@ def _print_report(rep: SessionReport) -> None:
     console.print(table)
 
 
+#: The elbow exoskeleton's options (Delgado & Yihun's GUI fields) and their defaults; the MAHI
+#: Exo-II's options with theirs. An option of the other device is refused, not ignored.
+_EXO_DEFAULTS = {"rom": 60.0, "speed": 20.0, "trials": 10, "emg": True, "aan": True, "dwell": 2.0}
+_MAHI_DEFAULTS = {"dof": "elbow", "minutes": 90.0}
+#: Exit status of a session that was aborted (its device lost, a fault that did not clear);
+#: a signal's is 128 + its number (130 Ctrl-C, 143 SIGTERM).
+EXIT_ABORTED = 3
+
+
+def _refuse_others(device: str, given: dict[str, Any], allowed: set[str]) -> None:
+    """Options that do not apply to ``device`` are refused by name, not silently ignored."""
+    extra = [f"--{k}" for k, v in given.items() if v not in (None, [], False) and k not in allowed]
+    if extra:
+        raise ParameterError(f"{', '.join(extra)} do not apply to --device {device}")
+
+
+@contextlib.contextmanager
+def _stop_on_signals(stop: threading.Event, got: list[str]) -> Iterator[None]:
+    """Ctrl-C and SIGTERM ask the session to stop (an operator stop: the movement in progress
+    fades out and is kept as interrupted, the session is stored as aborted); a second one stops
+    at once."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_signal(signum: int, frame: Any) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        got.append(signal.Signals(signum).name)
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _say_aborted(db: Store, exc: SessionAbortedError, got: list[str]) -> int:
+    """Tell the operator why the session stopped and what was kept; the exit status."""
+    sessions = db.list_sessions()
+    last = sessions[-1] if sessions else None
+    kept = ""
+    if last is not None:
+        detail = db.get_session(last.id)
+        done = sum(1 for t in detail.trials if not t.kind.startswith("interrupted-"))
+        cut = len(detail.trials) - done
+        kept = (
+            f"session {last.id} of {last.patient_code} stored as {detail.status}, "
+            f"{done} completed trial(s) kept"
+            + (f", {cut} interrupted movement(s) kept as interrupted" if cut else "")
+        )
+    err.print(f"[bold red]error:[/] session aborted: {exc.reason}", highlight=False)
+    if kept:
+        err.print(kept, highlight=False)
+    report = db.check()
+    if not report.ok:
+        err.print("the store has unfinished records: run `asneeded store check --repair`")
+    name = exc.signal or (got[0] if got else None)
+    if name is not None:
+        return 128 + int(signal.Signals[name])
+    return EXIT_ABORTED
+
+
 @session_app.command("run")
 def run(
     patient_preset: str | None = typer.Option(
@@ -114,24 +185,43 @@ def run(
         "fast as the link allows.",
     ),
     inject: list[str] = typer.Option(
-        [], "--inject", help="emulator: a fault to inject, KIND[=VALUE][@SECONDS] (repeatable)."
+        [],
+        "--inject",
+        help="emulator: a fault to inject, KIND[=VALUE][@WHEN][/SECONDS] (repeatable; see "
+        "`asneeded emulate --help`).",
     ),
     controller: Controller = typer.Option(Controller.aan, help="aan, st, or fsr (elbow-exo)."),
-    dof: Dof = typer.Option(Dof.elbow, help="Which DOF to train, or all four."),
-    sessions: int = typer.Option(1, min=1, help="Number of sessions."),
-    minutes: float = typer.Option(90.0, help="Session budget in minutes (with ~5 min set-up)."),
+    dof: Dof | None = typer.Option(None, help="MAHI Exo-II: which DOF to train, or all four."),
+    sessions: int = typer.Option(1, min=1, max=1000, help="Number of sessions."),
+    minutes: float | None = typer.Option(
+        None,
+        help=f"MAHI Exo-II: session budget in minutes (default 90; at most "
+        f"{MAX_SESSION_MINUTES:g}; with ~5 min set-up).",
+    ),
     store: str | None = typer.Option(None, help=_STORE_HELP),
     ticks_dir: str | None = typer.Option(None, help=_TICKS_HELP),
-    seed: int = typer.Option(0, help="Random seed of the virtual patient."),
-    ticks: bool = typer.Option(True, "--ticks/--no-ticks", help="Record every tick."),
-    rom: float = typer.Option(
-        60.0, "--rom", help="elbow-exo: range of motion, degrees (0 to ROM)."
+    seed: int = typer.Option(
+        0, min=0, max=MAX_SEED, help="Random seed of the virtual patient (0 to 2**32 - 1)."
     ),
-    speed: float = typer.Option(20.0, "--speed", help="elbow-exo: speed, degrees per second."),
-    trials: int = typer.Option(10, "--trials", min=1, help="elbow-exo: attempted repetitions."),
-    emg: bool = typer.Option(True, "--emg/--no-emg", help="elbow-exo: record sEMG and effort."),
-    aan: bool = typer.Option(True, "--aan/--no-aan", help="elbow-exo: assist as needed, or carry."),
-    dwell: float = typer.Option(2.0, "--dwell", help="elbow-exo: take-over dwell time, s."),
+    ticks: bool = typer.Option(True, "--ticks/--no-ticks", help="Record every tick."),
+    rom: float | None = typer.Option(
+        None, "--rom", help="elbow-exo: range of motion, degrees (0 to ROM; default 60)."
+    ),
+    speed: float | None = typer.Option(
+        None, "--speed", help="elbow-exo: speed, degrees per second (default 20)."
+    ),
+    trials: int | None = typer.Option(
+        None, "--trials", min=1, help="elbow-exo: attempted repetitions (default 10)."
+    ),
+    emg: bool | None = typer.Option(
+        None, "--emg/--no-emg", help="elbow-exo: record sEMG and effort (default on)."
+    ),
+    aan: bool | None = typer.Option(
+        None, "--aan/--no-aan", help="elbow-exo: assist as needed, or carry (default AAN)."
+    ),
+    dwell: float | None = typer.Option(
+        None, "--dwell", help="elbow-exo: take-over dwell time, s (default 2)."
+    ),
     out: Path | None = typer.Option(
         None, "--out", help="elbow-exo: folder for the figures and the trial table."
     ),
@@ -139,7 +229,11 @@ def run(
         None, "--report", help="mahi-exo-ii: write the programme's HTML report into this folder."
     ),
 ) -> None:
-    """Run a virtual therapy programme (MAHI Exo-II) or an elbow-exoskeleton session; record it."""
+    """Run a virtual therapy programme (MAHI Exo-II) or an elbow-exoskeleton session; record it.
+
+    A session that cannot go on (its device lost, a fault that does not clear) is stored as
+    aborted and exits with status 3; Ctrl-C or SIGTERM stop it the same way (status 130, 143).
+    """
     if (patient_preset is None) == (patient is None):
         raise ParameterError("give exactly one of --patient-preset NAME or --patient CODE")
     if device not in ("mahi-exo-ii", "elbow-exo", "emulator") and not device.startswith("serial:"):
@@ -149,9 +243,15 @@ def run(
             "the fsr controller runs on --device elbow-exo, and the elbow exoskeleton only with "
             "--controller fsr (aan and st are the MAHI Exo-II's)"
         )
+    exo_given = {"rom": rom, "speed": speed, "trials": trials, "emg": emg, "aan": aan,
+                 "dwell": dwell, "out": out}  # fmt: skip
+    mahi_given = {"dof": dof, "minutes": minutes, "report": report}
+    link_given = {"lockstep": lockstep, "inject": inject}
     if device == "elbow-exo":
+        _refuse_others(device, {**mahi_given, **link_given}, set())
         from asneeded.apps.cli.exo import run_exo
 
+        x = {k: _EXO_DEFAULTS[k] if v is None else v for k, v in exo_given.items() if k != "out"}
         with open_store(store, ticks_dir) as db:
             run_exo(
                 db,
@@ -160,74 +260,105 @@ def run(
                 sessions=sessions,
                 seed=seed,
                 ticks=ticks,
-                rom_deg=rom,
-                speed_deg_s=speed,
-                trials=trials,
-                emg=emg,
-                aan=aan,
-                dwell_s=dwell,
+                rom_deg=x["rom"],
+                speed_deg_s=x["speed"],
+                trials=x["trials"],
+                emg=x["emg"],
+                aan=x["aan"],
+                dwell_s=x["dwell"],
                 out=out,
                 console=console,
             )
         console.print(f"store: {db.location}")
         return
+    real = device == "emulator" or device.startswith("serial:")
+    _refuse_others(device, {**exo_given, **(link_given if not real else {})}, set())
+    if device.startswith("serial:") and inject:
+        raise ParameterError(
+            "--inject is the built-in emulator's (--device emulator); an emulator behind "
+            "serial:PATH takes its own --inject or stdin commands"
+        )
+    minutes = _MAHI_DEFAULTS["minutes"] if minutes is None else minutes
+    dof_name = _MAHI_DEFAULTS["dof"] if dof is None else dof.value
+    if not (math.isfinite(minutes) and 0 < minutes <= MAX_SESSION_MINUTES):
+        raise ParameterError(
+            f"--minutes must be more than 0 and at most {MAX_SESSION_MINUTES:g}, got {minutes:g}"
+        )
     setup = min(5.0, minutes / 10)
     cfg = TherapyConfig(
         controller=controller.value,
-        dofs=DOFS if dof.value == "all" else (dof.value,),
+        dofs=DOFS if dof_name == "all" else (dof_name,),
         protocol=ProtocolParams(session_minutes=minutes, setup_minutes=setup),
         record_ticks=ticks,
     )
     factory, realtime = None, None
-    if device == "emulator" or device.startswith("serial:"):
+    if real:
         from asneeded.devices.connect import device_factory
         from asneeded.session.realtime import RealtimeConfig
 
         factory = device_factory(device, pace="lockstep" if lockstep else "realtime", inject=inject)
         realtime = RealtimeConfig(pace="device" if lockstep else "clock")
-    with (
-        open_store(store, ticks_dir) as db,
-        Progress(
-            TextColumn("{task.description}"),
-            BarColumn(),
-            TextColumn("{task.completed}/{task.total} sessions"),
-            TimeElapsedColumn(),
-            console=console,
-        ) as progress,
-    ):
-        task = progress.add_task("virtual therapy", total=sessions)
+    stop, got = threading.Event(), []
+    with open_store(store, ticks_dir) as db:
+        if patient is not None:
+            db.get_patient(patient)  # unknown: a clear error before anything runs
+        try:
+            with (
+                _stop_on_signals(stop, got),
+                Progress(
+                    TextColumn("{task.description}"),
+                    BarColumn(),
+                    TextColumn("{task.completed}/{task.total} sessions"),
+                    TimeElapsedColumn(),
+                    console=console,
+                ) as progress,
+            ):
+                task = progress.add_task("virtual therapy", total=sessions)
 
-        def done(rep: SessionReport) -> None:
-            progress.advance(task)
-            progress.console.print(f"session {rep.number} recorded as id {rep.session_id}")
-            _print_report(rep)
-            for dof_name, t in rep.timing.items():
-                progress.console.print(f"timing {dof_name}: {_timing_line(t)}")
-            faults = [e for e in db.get_session(rep.session_id).events if e.kind == "fault"]
-            for e in faults[:5]:  # the operator is told why the robot stopped
-                message = (e.detail or {}).get("message", e.cause)
-                progress.console.print(f"[red]fault[/] at {e.time_s:.2f} s: {message}")
-            if len(faults) > 5:
-                progress.console.print(f"... {len(faults) - 5} more (asneeded session show)")
+                def done(rep: SessionReport) -> None:
+                    progress.advance(task)
+                    progress.console.print(f"session {rep.number} recorded as id {rep.session_id}")
+                    _print_report(rep)
+                    for dof_name, t in rep.timing.items():
+                        progress.console.print(f"timing {dof_name}: {_timing_line(t)}")
+                    _print_faults(db, rep.session_id, progress.console)
 
-        reports = run_programme(
-            db,
-            patient_preset,
-            cfg,
-            sessions=sessions,
-            seed=seed,
-            patient_code=patient,
-            on_session=done,
-            device=factory,
-            realtime=realtime,
-        )
+                reports = run_programme(
+                    db,
+                    patient_preset,
+                    cfg,
+                    sessions=sessions,
+                    seed=seed,
+                    patient_code=patient,
+                    on_session=done,
+                    device=factory,
+                    realtime=realtime,
+                    stop=stop,
+                )
+        except SessionAbortedError as exc:
+            sessions_ = db.list_sessions()
+            if sessions_:
+                _print_faults(db, sessions_[-1].id, err)
+            if got and exc.cause == "OPERATOR_STOP":
+                exc.signal = got[0]
+            raise typer.Exit(_say_aborted(db, exc, got)) from None
         if report is not None:
             from asneeded.apps.report import patient_report
 
-            code = db.get_session(reports[-1].session_id).patient_code
+            code = reports[-1].patient_code
             page = patient_report(db, code, report)
             console.print(f"report of {code}'s programme: {page}")
     console.print(f"store: {db.location}")
+
+
+def _print_faults(db: Store, session_id: int, out: Console) -> None:
+    """The operator is told why the robot stopped: the session's faults (the first five)."""
+    faults = [e for e in db.get_session(session_id).events if e.kind == "fault"]
+    for e in faults[:5]:
+        message = (e.detail or {}).get("message", e.cause)
+        out.print(f"[red]fault[/] at {e.time_s:.2f} s: {message}", highlight=False)
+    if len(faults) > 5:
+        out.print(f"... {len(faults) - 5} more (asneeded session show {session_id})")
 
 
 def _session_rows(db: Store) -> list[dict[str, Any]]:
