@@ -102,3 +102,99 @@ def test_report_session_and_patient(two_groups):
     assert all(f.stat().st_size > 1 for f in (root / "p2").glob("*.csv"))
     bad = _cli("report", "patient", "sub-0099", env=env, cwd=root)
     assert bad.returncode == 2 and "unknown patient" in bad.stderr
+
+
+# ---- faults and status (issue 11: reports never mentioned faults) ---------------------------
+
+FAULTS = (  # (time_s, cause, message, trial index)
+    (12.5, "POSITION_LIMIT", "position 2.1 rad beyond the limit 2.0 rad", 0),
+    (47.25, "WATCHDOG", "no fresh sample for 0.08 s (watchdog 0.05 s)", 1),
+    (80.0, "DEVICE_LOST", "the device stopped answering", None),
+)
+
+
+def _session_with_faults(db: Store, code: str, number: int, *, aborted: bool) -> int:
+    """A MAHI Exo-II session built in the store: two training trials, three faults, and (when
+    aborted) the reason as a "session"/"aborted" event."""
+    sid = db.start_session(code, {"controller": {"kind": "aan"}, "session_number": number})
+    for index in range(2):
+        db.record_trial(
+            sid,
+            index,
+            dof="elbow",
+            kind="training",
+            started_s=40.0 * index,
+            ended_s=40.0 * index + 30.0,
+            summary={"completed": True, "controller_kd": 0.5, "controller_t_end": 2.0},
+            controller_state=None,
+            ticks=None,
+        )
+    for time_s, cause, message, index in FAULTS:
+        db.record_event(sid, time_s, "fault", cause, {"message": message}, trial_index=index)
+    db.record_event(sid, 1.0, "supervisor", "operator reset", trial_index=0)  # not a fault
+    if aborted:
+        db.record_event(sid, 80.5, "session", "aborted", {"message": "the device was lost"})
+    db.end_session(sid, status="aborted" if aborted else "completed")
+    return sid
+
+
+def _faults_csv(path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_session_report_lists_faults_status_and_abort_reason(tmp_path):
+    from asneeded.apps.report import session_report
+
+    with Store(tmp_path / "f.db") as db:
+        code = db.new_patient(preset="isci-moderate")
+        sid = _session_with_faults(db, code, 1, aborted=True)
+        page = session_report(db, sid, tmp_path / "rep").read_text()
+        calm = _session_with_faults(db, code, 2, aborted=False)
+        db_page_calm = session_report(db, calm, tmp_path / "calm").read_text()
+    assert "Session status: <strong>aborted</strong>; reason: the device was lost" in page
+    assert "Faults (time in s of session time) (3)" in page
+    for time_s, cause, message, _ in FAULTS:
+        assert cause in page and message in page and f"{time_s:.4g}" in page
+    assert "operator reset" not in page  # only faults are listed as faults
+    rows = _faults_csv(tmp_path / "rep" / "faults.csv")
+    assert [r["cause"] for r in rows] == [c for _, c, _, _ in FAULTS]
+    assert [float(r["time_s"]) for r in rows] == [t for t, _, _, _ in FAULTS]
+    assert [r["trial_index"] for r in rows] == ["0", "1", ""]
+    assert [r["trial_kind"] for r in rows] == ["training", "training", ""]
+    assert rows[1]["message"] == FAULTS[1][2]
+    assert "Session status: <strong>completed</strong>." in db_page_calm
+    assert "reason" not in db_page_calm.split("Session status")[1].split("</p>")[0]
+
+
+def test_session_report_says_so_when_there_are_no_faults_or_no_reason(tmp_path):
+    from asneeded.apps.report import session_report
+
+    with Store(tmp_path / "n.db") as db:
+        code = db.new_patient(preset="isci-moderate")
+        sid = db.start_session(code, {"controller": {"kind": "aan"}, "session_number": 1})
+        db.end_session(sid, status="aborted")  # aborted, no reason recorded, no faults
+        page = session_report(db, sid, tmp_path / "rep").read_text()
+    assert "No faults." in page and "no reason was recorded" in page
+    assert _faults_csv(tmp_path / "rep" / "faults.csv") == []  # the header, no rows
+
+
+def test_patient_report_counts_faults_per_session_and_lists_them(tmp_path):
+    from asneeded.apps.report import patient_report
+
+    with Store(tmp_path / "p.db") as db:
+        code = db.new_patient(preset="isci-moderate")
+        first = _session_with_faults(db, code, 1, aborted=False)
+        second = _session_with_faults(db, code, 2, aborted=True)
+        page = patient_report(db, code, tmp_path / "rep").read_text()
+    assert "Faults of every session (time in s of session time) (6)" in page
+    assert "the device was lost" in page
+    with open(tmp_path / "rep" / "sessions.csv", newline="") as f:
+        sessions = {int(r["session_id"]): r for r in csv.DictReader(f)}
+    assert sessions[first]["status"] == "completed" and sessions[first]["faults"] == "3"
+    assert sessions[first]["aborted_because"] == ""
+    assert sessions[second]["status"] == "aborted" and sessions[second]["faults"] == "3"
+    assert sessions[second]["aborted_because"] == "the device was lost"
+    rows = _faults_csv(tmp_path / "rep" / "faults.csv")
+    assert [int(r["session_id"]) for r in rows] == [first] * 3 + [second] * 3
+    assert {r["message"] for r in rows} == {m for _, _, m, _ in FAULTS}

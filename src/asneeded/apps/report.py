@@ -25,7 +25,15 @@ from asneeded.analysis.evaluation import evaluation_metrics
 from asneeded.analysis.trends import change_from_first, session_trend
 from asneeded.store import Store
 
-__all__ = ["patient_report", "session_report", "study_report", "study_tables"]
+__all__ = [
+    "FAULT_COLUMNS",
+    "abort_reason",
+    "patient_report",
+    "session_faults",
+    "session_report",
+    "study_report",
+    "study_tables",
+]
 
 _MOVEMENT = (("sal", "ΔSAL"), ("mapr", "ΔMAPR (%)"), ("normalized_speed", "Δ normalized speed"))
 
@@ -147,6 +155,57 @@ def _group_anova(move: pd.DataFrame) -> pd.DataFrame:
     return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
 
 
+#: The columns of a report's fault list (faults.csv): the session, when (s of session time),
+#: the supervisor's cause and message, and the trial in progress (its index and kind).
+FAULT_COLUMNS = ("session_id", "time_s", "cause", "message", "trial_index", "trial_kind")
+
+
+def session_faults(detail: Any) -> pd.DataFrame:
+    """The faults of one stored session (its events of kind "fault"), in time order."""
+    kinds = {t.index: t.kind for t in detail.trials}
+    rows = [
+        {
+            "session_id": detail.id,
+            "time_s": e.time_s,
+            "cause": e.cause,
+            "message": (e.detail or {}).get("message", ""),
+            "trial_index": e.trial_index,
+            "trial_kind": kinds.get(e.trial_index, "") if e.trial_index is not None else "",
+        }
+        for e in detail.events
+        if e.kind == "fault"
+    ]
+    table = pd.DataFrame(rows, columns=list(FAULT_COLUMNS))
+    table["trial_index"] = table["trial_index"].astype("Int64")  # a whole number, or none
+    return table
+
+
+def abort_reason(detail: Any) -> str | None:
+    """Why an aborted session was given up: the message of its last "session"/"aborted" event
+    (None when it has none, or the session was not aborted)."""
+    if str(detail.status) != "aborted":
+        return None
+    for e in reversed(detail.events):
+        if e.kind == "session" and e.cause == "aborted" and (e.detail or {}).get("message"):
+            return str(e.detail["message"])
+    return None
+
+
+def _status_html(detail: Any) -> str:
+    status = str(detail.status)
+    text = f"<p>Session status: <strong>{html.escape(status)}</strong>"
+    if status == "aborted":
+        why = abort_reason(detail)
+        text += f"; reason: {html.escape(why)}" if why else "; no reason was recorded"
+    return text + ".</p>"
+
+
+def _faults_html(faults: pd.DataFrame, caption: str) -> str:
+    if faults.empty:
+        return f"<h3>{html.escape(caption)}</h3><p>No faults.</p>"
+    return _table(faults, f"{caption} ({len(faults)})")
+
+
 def _img(path: Path) -> str:
     data = base64.b64encode(path.read_bytes()).decode("ascii")
     return (
@@ -258,7 +317,40 @@ def patient_report(store: Store, code: str, out: Path) -> Path:
     store.get_patient(code)  # a clear error for an unknown code
     tables = study_tables(store, [code])
     n = tables["controller_metrics"]["session"].nunique()
-    return _write(f"Patient {code}", tables, out, [f"<p>{n} completed session(s).</p>"])
+    sessions, faults = _patient_faults(store, code)
+    out.mkdir(parents=True, exist_ok=True)
+    sessions.to_csv(out / "sessions.csv", index=False)
+    faults.to_csv(out / "faults.csv", index=False)  # no faults is a finding: header only
+    intro = [
+        f"<p>{n} completed session(s).</p>",
+        _table(sessions, "Sessions: status, faults and why an aborted session ended"),
+        _faults_html(faults, "Faults of every session (time in s of session time)"),
+    ]
+    return _write(f"Patient {code}", tables, out, intro)
+
+
+def _patient_faults(store: Store, code: str) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Per session of a patient its status, fault count and abort reason; and all its faults."""
+    rows, found = [], []
+    for number, info in enumerate(store.list_sessions(code), start=1):
+        detail = store.get_session(info.id)
+        f = session_faults(detail)
+        if not f.empty:
+            found.append(f)
+        rows.append(
+            {
+                "session_id": info.id,
+                "session": detail.manifest.get("session_number", number),
+                "status": str(detail.status),
+                "faults": len(f),
+                "aborted_because": abort_reason(detail) or "",
+            }
+        )
+    columns = ["session_id", "session", "status", "faults", "aborted_because"]
+    table = (
+        pd.concat(found, ignore_index=True) if found else pd.DataFrame(columns=list(FAULT_COLUMNS))
+    )
+    return pd.DataFrame(rows, columns=columns), table
 
 
 def session_report(store: Store, session_id: int, out: Path) -> Path:
@@ -280,9 +372,14 @@ def session_report(store: Store, session_id: int, out: Path) -> Path:
     ]
     per_dof = pd.DataFrame(rows)
     per_dof.to_csv(out / "session.csv", index=False)
+    detail = store.get_session(session_id)
+    faults = session_faults(detail)
+    faults.to_csv(out / "faults.csv", index=False)  # no faults is a finding: header only
     parts = [
         f"<p>Patient {html.escape(str(s['patient']))}, status {html.escape(s['status'])}, "
         f"controller {html.escape(str((s['manifest'].get('controller') or {}).get('kind')))}.</p>",
+        _status_html(detail),
+        _faults_html(faults, "Faults (time in s of session time)"),
         _table(per_dof, "Per DOF"),
     ]
     if "attempts" in s:
