@@ -238,7 +238,7 @@ def test_newer_schema_version_is_refused(db_path):
         raw.execute(
             "UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION + 1),)
         )
-    with pytest.raises(StoreError, match=r"schema version 2, newer") as info:
+    with pytest.raises(StoreError, match=rf"schema version {SCHEMA_VERSION + 1}, newer") as info:
         Store(db_path)
     assert str(db_path) in str(info.value)
 

@@ -65,6 +65,10 @@ def test_record_trial_removes_the_journal_and_check_recovers_a_left_one(tmp_path
         left.close()
         with pytest.raises(StoreError, match=r"already has trial|trial 0"):
             db.open_journal(sid, 0, dof="elbow", kind="training", started_s=0.0)
+        live = db.check(repair=True)  # the session is live: its journal is a trial in progress
+        assert live.live_sessions == (sid,) and live.interrupted_trials == () and live.ok
+        assert left.path.exists()
+    with Store(tmp_path / "j.db") as db:  # its recorder closed the store: as a crash leaves it
         found = db.check()
         assert found.interrupted_trials == ((sid, 1, 120),) and not found.ok
         assert "interrupted, 120 ticks" in str(found)

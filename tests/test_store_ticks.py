@@ -111,7 +111,7 @@ def test_failed_replace_leaves_no_file_and_no_row(store, monkeypatch):
     monkeypatch.undo()
     _record(store, sid, 0, {"t": np.arange(100.0)})  # the same trial can be recorded afterwards
     assert final.is_file()
-    assert store.check().running_sessions == (sid,)
+    assert store.check().live_sessions == (sid,)  # being recorded: not "left running"
     assert store.check().orphan_files == ()
 
 
@@ -194,16 +194,24 @@ def test_check_finds_and_repairs_orphans_and_reports_missing_files(store):
     np.testing.assert_array_equal(store.load_ticks(sid, 0)["t"], np.arange(10.0))
 
     after = store.check()
-    assert after.orphan_files == ()
-    assert after.missing_ticks == ((sid, 1),)  # kept: the row still holds its summary
-    assert store.get_session(sid).trials[1].summary == {"n": 1}
+    assert after.ok and after.orphan_files == () and after.missing_ticks == ()
+    ((lost_sid, lost_index, note),) = after.lost_ticks  # marked lost: the row keeps its summary
+    assert (lost_sid, lost_index) == (sid, 1) and "tick file missing" in note
+    trial = store.get_session(sid).trials[1]
+    assert trial.summary == {"n": 1} and trial.ticks_path is None and trial.ticks_lost == note
+    with pytest.raises(StoreError, match="ticks are lost"):
+        store.load_ticks(sid, 1)
 
 
-def test_check_marks_running_sessions_aborted_only_when_repairing(store):
-    code = store.new_patient()
-    done = store.start_session(code, {})
-    store.end_session(done)
-    left = store.start_session(code, {})
+def test_check_marks_running_sessions_aborted_only_when_repairing(open_store):
+    with open_store() as recorder:  # closed without ending its session: as a crash leaves it
+        code = recorder.new_patient()
+        done = recorder.start_session(code, {})
+        recorder.end_session(done)
+        left = recorder.start_session(code, {})
+        assert recorder.check().live_sessions == (left,)
+        assert recorder.check(repair=True).running_sessions == ()  # live: left alone
+    store = open_store()
     assert store.check().running_sessions == (left,)
     assert store.get_session(left).status == "running"
     report = store.check(repair=True)
@@ -211,6 +219,7 @@ def test_check_marks_running_sessions_aborted_only_when_repairing(store):
     assert store.get_session(left).status == "aborted"
     assert store.get_session(done).status == "completed"
     assert store.check().ok
+    store.close()
 
 
 def test_tick_files_are_durable_names_not_temporary_ones(store):

@@ -37,6 +37,7 @@ JOURNAL_FILE = re.compile(r"session-([0-9]+)/\.trial-([0-9]+)\.journal")
 """Relative path of a trial journal inside the ticks folder (groups: session id, trial index)."""
 
 _META = b"asneeded.journal"
+_CONTINUATION = b"\xff\xff\xff\xff"  # every message of an Arrow IPC stream starts with it
 
 
 def journal_relpath(session_id: int, trial_index: int) -> str:
@@ -103,8 +104,8 @@ class TrialJournal:
 def read_journal(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """(metadata, columns) of a journal: every complete batch, a torn last batch dropped.
 
-    Raises StoreError when not even the stream's header is readable (a file cut before its
-    first batch holds no ticks: its columns are then empty).
+    Raises StoreError when the file cannot be read or is not an Arrow stream at all (a file cut
+    before its first batch holds no ticks: its columns are then empty).
     """
     columns: dict[str, list[np.ndarray]] = {}
     try:
@@ -112,6 +113,8 @@ def read_journal(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
             data = fh.read()
     except OSError as exc:
         raise StoreError(f"cannot read the journal {path}: {exc}") from exc
+    if data[:4] != _CONTINUATION[: len(data[:4])]:
+        raise StoreError(f"the journal {path} is damaged: it is not an Arrow stream")
     try:
         reader = pa.ipc.open_stream(pa.BufferReader(data))
     except (OSError, pa.ArrowException):

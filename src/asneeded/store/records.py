@@ -36,7 +36,10 @@ class SessionInfo:
 class TrialRecord:
     """A completed trial; ``started_s``/``ended_s`` in s of session time.
 
-    ``ticks_path`` is relative to ``Store.ticks_dir`` (None when the trial has no tick stream).
+    ``ticks_path`` is relative to ``Store.ticks_dir`` (None when the trial has no tick stream);
+    ``n_ticks`` is the tick file's row count (None without ticks, or recorded before schema 2);
+    ``ticks_lost`` says why the trial's ticks are gone (set by ``Store.check(repair=True)`` for a
+    missing or damaged tick file; ``ticks_path`` is then None), else None.
     """
 
     index: int
@@ -47,6 +50,8 @@ class TrialRecord:
     summary: dict[str, Any]
     controller_state: dict[str, Any] | None
     ticks_path: str | None
+    n_ticks: int | None = None
+    ticks_lost: str | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,14 +83,29 @@ class SessionDetail:
 class CheckReport:
     """What :meth:`Store.check` found, and whether it repaired it.
 
-    - ``running_sessions``: sessions left "running" (by a crash); marked "aborted" when repaired.
-    - ``missing_ticks``: ``(session_id, trial_index)`` of trial rows whose tick file is gone; the
-      rows (summary, controller state) are kept, repaired or not.
+    Findings (each makes ``ok`` False):
+
+    - ``database_problems``: what SQLite's ``PRAGMA integrity_check`` (or reading the tables)
+      reported; a damaged database is never repaired (restore a backup).
+    - ``running_sessions``: sessions left "running" by a process that is gone (no live lease);
+      marked "aborted" when repaired.
+    - ``missing_ticks``: ``(session_id, trial_index)`` of trial rows whose tick file is gone;
+      ``damaged_ticks``: ``(session_id, trial_index, what)`` of tick files that cannot be read or
+      hold another row count than the trial says. When repaired, a damaged file is moved into
+      ``damaged/`` in the ticks folder and the trial's ticks are marked lost (its row, summary
+      and controller state are kept).
     - ``orphan_files``: tick files (or temporary files of an interrupted write) that no trial row
       points at; removed when repaired.
     - ``interrupted_trials``: ``(session_id, trial_index, ticks)`` of trials a crash left in their
       journal (see :mod:`asneeded.store.journal`); when repaired, each becomes a trial row of
-      kind ``interrupted-<kind>`` with the ticks recovered.
+      kind ``interrupted-<kind>`` with the ticks recovered. ``damaged_journals``: journals that
+      cannot be read; moved into ``damaged/`` when repaired.
+
+    Information (``ok`` stays True): ``live_sessions`` (being recorded now, under a live patient
+    lease: left alone, files and journals included), ``lost_ticks`` (``(session_id,
+    trial_index, note)`` of trials whose ticks an earlier repair marked lost), ``empty_patients``
+    (patients with no session and no clinical outcomes). ``unrepaired`` says what a repair could
+    not do; ``integrity_checked`` is False where the backend has no integrity check (PostgreSQL).
     """
 
     running_sessions: tuple[int, ...]
@@ -93,30 +113,66 @@ class CheckReport:
     orphan_files: tuple[Path, ...]
     repaired: bool
     interrupted_trials: tuple[tuple[int, int, int], ...] = ()
+    live_sessions: tuple[int, ...] = ()
+    damaged_ticks: tuple[tuple[int, int, str], ...] = ()
+    damaged_journals: tuple[Path, ...] = ()
+    database_problems: tuple[str, ...] = ()
+    integrity_checked: bool = True
+    lost_ticks: tuple[tuple[int, int, str], ...] = ()
+    empty_patients: tuple[str, ...] = ()
+    unrepaired: tuple[str, ...] = ()
 
     @property
     def ok(self) -> bool:
-        """True when nothing was found."""
+        """True when nothing was found (information such as live sessions does not count)."""
         return not (
-            self.running_sessions or self.missing_ticks or self.orphan_files
-            or self.interrupted_trials
+            self.database_problems or self.running_sessions or self.missing_ticks
+            or self.damaged_ticks or self.orphan_files or self.interrupted_trials
+            or self.damaged_journals
         )  # fmt: skip
 
     def __str__(self) -> str:
-        if self.ok:
-            return "store is consistent"
-        done = " (repaired)" if self.repaired else ""
+        fixed = self.repaired
         lines = []
+        for problem in self.database_problems:
+            lines.append(f"database damaged: {problem}")
         if self.running_sessions:
             ids = ", ".join(map(str, self.running_sessions))
-            lines.append(f"sessions left running: {ids}" + (" -> aborted" if self.repaired else ""))
+            lines.append(f"sessions left running: {ids}" + (" -> aborted" if fixed else ""))
         for sid, idx in self.missing_ticks:
-            lines.append(f"session {sid} trial {idx}: tick file missing")
+            lines.append(
+                f"session {sid} trial {idx}: tick file missing"
+                + (" -> ticks marked lost" if fixed else "")
+            )
+        for sid, idx, what in self.damaged_ticks:
+            lines.append(
+                f"session {sid} trial {idx}: tick file damaged ({what})"
+                + (" -> moved to damaged/, ticks marked lost" if fixed else "")
+            )
         for path in self.orphan_files:
-            lines.append(f"orphan tick file: {path}{done}")
+            lines.append(f"orphan tick file: {path}" + (" (removed)" if fixed else ""))
         for sid, idx, n in self.interrupted_trials:
             lines.append(
                 f"session {sid} trial {idx}: interrupted, {n} ticks in its journal"
-                + (" -> recovered" if self.repaired else "")
+                + (" -> recovered" if fixed else "")
             )
+        for path in self.damaged_journals:
+            lines.append(
+                f"journal damaged (unreadable): {path}" + (" -> moved to damaged/" if fixed else "")
+            )
+        for what in self.unrepaired:
+            lines.append(f"not repaired: {what}")
+        if self.ok:
+            lines.insert(0, "store is consistent")
+        for sid in self.live_sessions:
+            lines.append(f"session {sid}: live (recording), left alone")
+        for sid, idx, note in self.lost_ticks:
+            lines.append(f"session {sid} trial {idx}: ticks lost ({note})")
+        if self.empty_patients:
+            lines.append(
+                f"patients with no session and no outcomes: {', '.join(self.empty_patients)} "
+                "(information)"
+            )
+        if not self.integrity_checked:
+            lines.append("database integrity: not checked (PostgreSQL checks its own pages)")
         return "\n".join(lines)

@@ -26,8 +26,14 @@ from sqlalchemy import (
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 from sqlalchemy.types import TypeDecorator
 
-SCHEMA_VERSION = 1
-"""Version of the tables below; bump it (and add a migration) whenever they change."""
+SCHEMA_VERSION = 2
+"""Version of the tables below; bump it (and add a migration in ``store.py``) whenever they change.
+
+- 1: meta, patients, sessions, trials, events.
+- 2: ``trials.n_ticks`` (rows of the tick file, so that a check can verify it; NULL for trials
+  recorded under version 1) and ``trials.ticks_lost`` (why a trial's tick file is gone, set by
+  ``Store.check(repair=True)``); the ``leases`` table (which process records a patient now).
+"""
 
 SCHEMA_VERSION_KEY = "schema_version"
 SESSION_STATUSES = ("running", "completed", "aborted")
@@ -126,6 +132,27 @@ class TrialRow(Base):
     summary: Mapped[dict[str, Any]] = mapped_column(_JSON)
     controller_state: Mapped[dict[str, Any] | None] = mapped_column(_JSON, nullable=True)
     ticks_path: Mapped[str | None] = mapped_column(String(255))
+    n_ticks: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    ticks_lost: Mapped[str | None] = mapped_column(Text, nullable=True)
+
+
+class LeaseRow(Base):
+    """A patient's lease: the one process allowed to record a session of the patient now.
+
+    ``owner`` identifies the holding Store object (a hash of the host name, the process id and a
+    random token; no user or host name in clear); ``session_id`` is its current session, if any.
+    The holder renews ``expires_at`` every few seconds; a lease past ``expires_at`` (or whose
+    process is gone, on the same host) is free.
+    """
+
+    __tablename__ = "leases"
+
+    patient_code: Mapped[str] = mapped_column(ForeignKey("patients.code"), primary_key=True)
+    owner: Mapped[str] = mapped_column(String(64))
+    session_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    acquired_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    renewed_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    expires_at: Mapped[datetime] = mapped_column(UTCDateTime())
 
 
 class EventRow(Base):

@@ -2,30 +2,58 @@
 
 Times of day are timezone-aware UTC datetimes; times within a session are float seconds of
 session time (0 at the session's start as the caller counts it).
+
+One writer discipline: every write is one transaction that takes the write lock before it reads
+(SQLite ``BEGIN IMMEDIATE``; PostgreSQL ``SELECT ... FOR UPDATE`` of the rows it changes), so a
+read-modify-write never loses a concurrent update (:meth:`Store.edit_attributes`); a patient is
+recorded by one process at a time (:meth:`Store.lease_patient`, :mod:`asneeded.store.leases`);
+every database error leaves the store as a one-line :class:`StoreError` naming it.
 """
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 import operator
 import os
-from collections.abc import Iterator, Mapping
+import shutil
+import threading
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from types import TracebackType
-from typing import TYPE_CHECKING, Any, Literal, Self, cast, overload
+from typing import TYPE_CHECKING, Any, Literal, Self, TypeVar, cast, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from sqlalchemy import Engine, create_engine, event, func, inspect, select, update
-from sqlalchemy.engine import URL, Connection, make_url
-from sqlalchemy.exc import ArgumentError, IntegrityError, NoSuchModuleError, SQLAlchemyError
+from sqlalchemy import Engine, create_engine, delete, func, select, update
+from sqlalchemy.exc import ArgumentError, NoSuchModuleError
 from sqlalchemy.orm import Session, sessionmaker
 
+from asneeded.store import leases as _leases
 from asneeded.store.codes import next_code, validate_code
-from asneeded.store.errors import StoreError
+from asneeded.store.database import (
+    BUSY_TIMEOUT_S,
+    WRITE,
+    configure_sqlite,
+    database_error,
+    integrity_problems,
+    is_database_error,
+    prepare_schema,
+    resolve_database,
+    shown,
+    use_wal,
+)
+from asneeded.store.errors import (
+    PatientBusyError,
+    StoreConflictError,
+    StoreDatabaseError,
+    StoreError,
+    StoreLockedError,
+    StoreReadOnlyError,
+)
 from asneeded.store.journal import JOURNAL_FILE, TrialJournal, journal_relpath, read_journal
 from asneeded.store.payloads import check_payload
 from asneeded.store.records import (
@@ -38,11 +66,8 @@ from asneeded.store.records import (
     TrialRecord,
 )
 from asneeded.store.schema import (
-    SCHEMA_VERSION,
-    SCHEMA_VERSION_KEY,
-    Base,
     EventRow,
-    MetaEntry,
+    LeaseRow,
     PatientRow,
     SessionRow,
     TrialRow,
@@ -52,6 +77,7 @@ from asneeded.store.ticks import (
     TICK_FILE,
     read_ticks,
     table_arrays,
+    tick_file_problem,
     tick_relpath,
     ticks_table,
     write_ticks_atomic,
@@ -62,22 +88,36 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+T = TypeVar("T")
+
 _NEW_CODE_ATTEMPTS = 5
+
+RUN_ATTRIBUTE_KEYS = frozenset({"virtual_patient", "exo_subject", "fsr_intent_model"})
+"""The patient attributes a session run writes (the virtual patient's or subject's model state,
+the FSR intent model): :meth:`Store.delete_patient` deletes a patient whose attributes hold no
+other key."""
+
+DAMAGED_DIR = "damaged"
+"""Folder of the ticks folder where :meth:`Store.check` moves damaged tick files and journals."""
 
 
 class Store:
     """A store of therapy sessions, real or simulated.
 
     ``database`` is a file path (SQLite, the default: ``Store("study.db")``) or any SQLAlchemy
-    URL (``"sqlite:///study.db"``, ``"postgresql+psycopg://user@host/db"``). Tables are created
-    on open. SQLite is opened in WAL mode with ``synchronous=NORMAL`` and foreign keys on.
+    URL (``"sqlite:///study.db"``, ``"postgresql+psycopg://user@host/db"``). With ``create``
+    (the default) a missing SQLite file and its folder are created, and the tables of an empty
+    database; with ``create=False`` only an existing asneeded store is opened (a missing file,
+    an empty database or a foreign one is a StoreError, and nothing is created). A database of an
+    older schema version is migrated on open (one transaction). A SQLite file is put in WAL mode
+    (when opened with ``create``), with ``synchronous=NORMAL`` and foreign keys on.
 
     Tick files live in ``ticks_dir``; for a SQLite file it defaults to ``<db stem>.ticks`` beside
     the database, for any other URL it must be given.
 
     Use it as a context manager (``with Store(path) as store: ...``) or call :meth:`close`.
-    One process records a given session at a time; :meth:`check` with ``repair=True`` assumes
-    no session is being recorded while it runs.
+    ``lease_ttl_s`` and ``lease_renew_s`` (s) set this Store's patient leases (defaults:
+    :data:`~asneeded.store.leases.LEASE_TTL_S`, :data:`~asneeded.store.leases.LEASE_RENEW_S`).
     """
 
     def __init__(
@@ -85,9 +125,12 @@ class Store:
         database: str | os.PathLike[str],
         *,
         ticks_dir: str | os.PathLike[str] | None = None,
+        create: bool = True,
+        lease_ttl_s: float = _leases.LEASE_TTL_S,
+        lease_renew_s: float = _leases.LEASE_RENEW_S,
     ) -> None:
-        url, db_file = _resolve_database(database)
-        self._where = str(db_file) if db_file is not None else _shown(url)
+        url, db_file = resolve_database(database)
+        self._where = str(db_file) if db_file is not None else shown(url)
         if ticks_dir is None:
             if db_file is None:
                 raise StoreError(
@@ -95,44 +138,82 @@ class Store:
                     "(the folder for the tick files)"
                 )
             ticks_dir = db_file.parent / f"{db_file.stem}.ticks"
+        if not (0 < lease_renew_s < lease_ttl_s) or not math.isfinite(lease_ttl_s):
+            raise StoreError("the lease renewal must be > 0 s and shorter than its expiry")
         self._ticks_dir = Path(ticks_dir).absolute()
         self._url = url
         self._closed = True
+        self._sqlite = url.get_backend_name() == "sqlite"
+        self._owner = _leases.new_owner()
+        self._lease_ttl = timedelta(seconds=lease_ttl_s)
+        self._lease_renew_s = float(lease_renew_s)
+        self._lease_lock = threading.RLock()
+        self._held: dict[str, int] = {}  # patient code -> depth of lease_patient/start_session
+        self._implicit: dict[int, str] = {}  # session id -> code, leased by start_session
+        self._stop = threading.Event()
+        self._renewer: threading.Thread | None = None
         if db_file is not None:
-            try:
-                db_file.parent.mkdir(parents=True, exist_ok=True)
-            except OSError as exc:
-                raise StoreError(f"cannot create the folder of {db_file}: {exc}") from exc
+            if create:
+                try:
+                    db_file.parent.mkdir(parents=True, exist_ok=True)
+                except OSError as exc:
+                    raise StoreError(f"cannot create the folder of {db_file}: {exc}") from exc
+            elif not db_file.is_file():
+                raise StoreError(f"there is no store at {db_file} (no such file); nothing created")
         try:
-            engine = create_engine(url)
-        except (ImportError, NoSuchModuleError, ArgumentError) as exc:
+            engine = create_engine(
+                url, connect_args={"timeout": BUSY_TIMEOUT_S} if self._sqlite else {}
+            )
+        except (ImportError, NoSuchModuleError, ArgumentError, TypeError) as exc:
             raise StoreError(f"cannot open the store database {self._where}: {exc}") from exc
-        if url.get_backend_name() == "sqlite":
-            event.listen(engine, "connect", _sqlite_pragmas)
+        if self._sqlite:
+            configure_sqlite(engine)
         try:
-            with engine.begin() as conn:
-                _prepare_schema(conn, self._where)
-        except SQLAlchemyError as exc:
-            engine.dispose()
-            reason = getattr(exc, "orig", None) or exc
-            raise StoreError(
-                f"cannot open the store database {self._where}: {reason} "
-                "(is it an asneeded store, and readable?)"
-            ) from exc
-        except BaseException:
+            prepare_schema(engine, self._where, create=create)
+            if self._sqlite and create:
+                use_wal(engine)
+        except StoreError:
             engine.dispose()
             raise
+        except BaseException as exc:
+            engine.dispose()
+            if is_database_error(exc):
+                raise database_error(exc, self._where) from exc
+            raise
         self._engine = engine
-        self._sessionmaker = sessionmaker(engine, expire_on_commit=False)
+        self._reader = sessionmaker(engine, expire_on_commit=False)
+        self._writer = sessionmaker(
+            engine.execution_options(**{WRITE: True}), expire_on_commit=False
+        )
         self._closed = False
 
     # -- lifecycle -------------------------------------------------------------------------
 
     def close(self) -> None:
-        """Close every database connection (the store cannot be used afterwards)."""
-        if not self._closed:
-            self._closed = True
-            self._engine.dispose()
+        """Release this Store's leases and close every database connection (the store cannot
+        be used afterwards). A session still running is left "running" without its lease: to
+        :meth:`check` it is then one a crash left behind."""
+        if self._closed:
+            return
+        self._stop.set()
+        if self._renewer is not None and self._renewer is not threading.current_thread():
+            self._renewer.join(timeout=BUSY_TIMEOUT_S + 1.0)
+        with self._lease_lock:
+            codes = list(self._held)
+            self._held.clear()
+            self._implicit.clear()
+        if codes:
+            try:
+                with self._transaction(write=True) as s:
+                    s.execute(
+                        delete(LeaseRow).where(
+                            LeaseRow.patient_code.in_(codes), LeaseRow.owner == self._owner
+                        )
+                    )
+            except StoreError as exc:  # the leases then expire on their own
+                log.warning("could not release the leases of %s: %s", ", ".join(codes), exc)
+        self._closed = True
+        self._engine.dispose()
 
     def __enter__(self) -> Self:
         return self
@@ -152,7 +233,7 @@ class Store:
     @property
     def url(self) -> str:
         """The database URL, password hidden."""
-        return _shown(self._url)
+        return shown(self._url)
 
     @property
     def location(self) -> str:
@@ -184,14 +265,13 @@ class Store:
         preset = _preset(preset)
         attrs = _attributes(attributes)
         for _ in range(_NEW_CODE_ATTEMPTS):
-            with self._transaction() as s:
-                codes = s.scalars(select(PatientRow.code).where(PatientRow.code.like("sub-%")))
-                code = next_code(codes)
             try:
-                with self._transaction() as s:
+                with self._transaction(write=True) as s:
+                    codes = s.scalars(select(PatientRow.code).where(PatientRow.code.like("sub-%")))
+                    code = next_code(codes)
                     s.add(_patient_row(code, preset, attrs))
-            except IntegrityError:
-                continue  # another writer took the code first: count again
+            except StoreConflictError:
+                continue  # another writer took the code first (PostgreSQL): count again
             return code
         raise StoreError("could not allocate a new patient code (too many concurrent writers)")
 
@@ -210,22 +290,33 @@ class Store:
         preset = _preset(preset)
         attrs = _attributes(attributes)
         try:
-            with self._transaction() as s:
+            with self._transaction(write=True) as s:
                 if s.get(PatientRow, code) is not None:
                     raise StoreError(f"patient {code} already exists")
                 s.add(_patient_row(code, preset, attrs))
-        except IntegrityError as exc:
+        except StoreConflictError as exc:
             raise StoreError(f"patient {code} already exists") from exc
         return code
+
+    def edit_attributes(self, code: str, edit: Callable[[dict[str, Any]], T]) -> T:
+        """Read-modify-write of a patient's attributes, atomic: ``edit`` gets a copy of the
+        attributes to change in place and its result is returned; the changed attributes (checked
+        like :meth:`new_patient`'s) are written in the same transaction, with the patient's row
+        locked, so a concurrent edit waits and then sees this one. Nothing is written when
+        ``edit`` raises. Every change of patient attributes goes through here."""
+        code = validate_code(code)
+        with self._transaction(write=True) as s:
+            row = _patient(s, code, lock=True)
+            attrs = copy.deepcopy(row.attributes or {})
+            result = edit(attrs)
+            row.attributes = _attributes(attrs)
+        return result
 
     def update_attributes(self, code: str, attributes: Mapping[str, Any]) -> None:
         """Merge ``attributes`` into the patient's (top-level keys replaced), e.g. a virtual
         patient's model state after a session. Checked like :meth:`new_patient`'s."""
-        code = validate_code(code)
         attrs = _attributes(attributes)
-        with self._transaction() as s:
-            row = _patient(s, code)
-            row.attributes = {**(row.attributes or {}), **attrs}
+        self.edit_attributes(code, lambda current: current.update(attrs))
 
     def get_patient(self, code: str) -> PatientInfo:
         """The patient with this code; StoreError when unknown."""
@@ -239,6 +330,184 @@ class Store:
             rows = s.scalars(select(PatientRow).order_by(PatientRow.code))
             return [_patient_info(row) for row in rows]
 
+    def delete_patient(self, code: str) -> None:
+        """Delete a patient that holds nothing but what a run added: no session, and no
+        attribute other than :data:`RUN_ATTRIBUTE_KEYS` (so never one with clinical outcomes).
+
+        For undoing a run refused before its first session. StoreError (nothing deleted) for a
+        patient with sessions or other attributes; PatientBusyError while another process holds
+        the patient's lease. A lease this Store holds on the patient is released with it.
+        """
+        code = validate_code(code)
+        with self._transaction(write=True) as s:
+            row = _patient(s, code, lock=True)
+            n = s.scalar(select(func.count(SessionRow.id)).where(SessionRow.patient_code == code))
+            if n:
+                raise StoreError(f"patient {code} has {n} session(s): not deleted")
+            extra = sorted(set(row.attributes or {}) - RUN_ATTRIBUTE_KEYS)
+            if extra:
+                raise StoreError(
+                    f"patient {code} has recorded data ({', '.join(extra)}): not deleted"
+                )
+            lease = s.get(LeaseRow, code, with_for_update=True)
+            if lease is not None:
+                if lease.owner != self._owner and self._live(lease, self._db_now(s)):
+                    raise self._busy(s, lease)
+                s.delete(lease)
+                s.flush()
+            s.delete(row)
+        with self._lease_lock:
+            self._held.pop(code, None)
+            for sid in [k for k, c in self._implicit.items() if c == code]:
+                del self._implicit[sid]
+
+    # -- leases ----------------------------------------------------------------------------
+
+    @contextmanager
+    def lease_patient(self, code: str) -> Iterator[None]:
+        """Hold the patient's lease for the ``with`` block: while it is held no other process
+        (no other Store object) can start a session of the patient or record into one.
+
+        Re-entrant for this Store object (nested blocks and :meth:`start_session` inside share
+        the one lease, released when the outermost block ends). Taken in one transaction;
+        PatientBusyError (the live session, since when, what to do) when another owner's lease
+        is live. Renewed every ``lease_renew_s`` by a daemon thread while held; a holder that
+        dies stops renewing and its lease expires (at once, for :meth:`check` and new leases on
+        the same host, whose process is gone). StoreError for an unknown patient.
+        """
+        code = validate_code(code)
+        self._acquire(code)
+        try:
+            yield
+        finally:
+            self._release(code)
+
+    def holds_lease(self, code: str) -> bool:
+        """Whether this Store object holds the patient's lease now."""
+        with self._lease_lock:
+            return self._held.get(code, 0) > 0
+
+    def _acquire(self, code: str) -> None:
+        with self._lease_lock:
+            if self._held.get(code, 0) > 0:
+                self._held[code] += 1
+                return
+            for _ in range(3):
+                try:
+                    with self._transaction(write=True) as s:
+                        self._take(s, code)
+                    break
+                except StoreConflictError:
+                    continue  # a concurrent first lease of the patient (PostgreSQL): look again
+            else:
+                raise StoreError(f"could not take the lease of patient {code}: try again")
+            self._held[code] = 1
+            self._start_renewer()
+
+    def _take(self, s: Session, code: str) -> LeaseRow:
+        """Take (or keep) the patient's lease in transaction ``s``; PatientBusyError if live."""
+        _patient(s, code, lock=True)
+        now = self._db_now(s)
+        lease = s.get(LeaseRow, code, with_for_update=True, populate_existing=True)
+        if lease is None:
+            lease = LeaseRow(patient_code=code, owner=self._owner, acquired_at=now)
+            s.add(lease)
+        elif lease.owner != self._owner:
+            if self._live(lease, now):
+                raise self._busy(s, lease)
+            lease.owner, lease.acquired_at, lease.session_id = self._owner, now, None
+        lease.renewed_at, lease.expires_at = now, now + self._lease_ttl
+        s.flush()
+        return lease
+
+    def _release(self, code: str) -> None:
+        with self._lease_lock:
+            depth = self._held.get(code, 0)
+            if depth > 1:
+                self._held[code] = depth - 1
+                return
+            if depth == 0:
+                return  # deleted with its patient, or released by close()
+            del self._held[code]
+            if self._closed:
+                return
+            try:
+                with self._transaction(write=True) as s:
+                    s.execute(
+                        delete(LeaseRow).where(
+                            LeaseRow.patient_code == code, LeaseRow.owner == self._owner
+                        )
+                    )
+            except StoreError as exc:  # it expires on its own
+                log.warning("could not release the lease of patient %s: %s", code, exc)
+
+    def _start_renewer(self) -> None:
+        if self._renewer is None or not self._renewer.is_alive():
+            self._renewer = threading.Thread(
+                target=self._renew_loop, name="asneeded-store-leases", daemon=True
+            )
+            self._renewer.start()
+
+    def _renew_loop(self) -> None:
+        """Renew the held leases every ``lease_renew_s`` until the Store closes."""
+        while not self._stop.wait(self._lease_renew_s):
+            with self._lease_lock:
+                codes = [c for c, depth in self._held.items() if depth > 0]
+            if not codes or self._closed:
+                continue
+            try:
+                with self._transaction(write=True) as s:
+                    now = self._db_now(s)
+                    lost = []
+                    for code in codes:
+                        done = s.execute(
+                            update(LeaseRow)
+                            .where(LeaseRow.patient_code == code, LeaseRow.owner == self._owner)
+                            .values(renewed_at=now, expires_at=now + self._lease_ttl)
+                        )
+                        if done.rowcount == 0:
+                            lost.append(code)
+            except StoreError as exc:
+                log.warning("could not renew the patient leases (retrying): %s", exc)
+                continue
+            except Exception as exc:  # the thread must not die while leases are held
+                log.warning("could not renew the patient leases (retrying): %s", exc)
+                continue
+            for code in lost:
+                log.warning("the lease of patient %s was taken by another process", code)
+
+    def _live(self, lease: LeaseRow, now: datetime) -> bool:
+        if lease.owner == self._owner:
+            return self.holds_lease(lease.patient_code)
+        return _leases.is_live(lease.owner, lease.expires_at, now)
+
+    def _busy(self, s: Session, lease: LeaseRow) -> PatientBusyError:
+        session = None
+        if lease.session_id is not None:
+            row = s.get(SessionRow, lease.session_id)
+            if row is not None and row.status == "running":
+                session = (row.id, row.started_at)
+        return _leases.busy_error(
+            lease.patient_code, lease.owner, lease.acquired_at, lease.expires_at, session
+        )
+
+    def _db_now(self, s: Session) -> datetime:
+        """Now, on the database's clock where there is one (PostgreSQL), else this machine's."""
+        if self._sqlite:
+            return _now()
+        value = s.scalar(select(func.now()))
+        return value.astimezone(UTC) if isinstance(value, datetime) else _now()
+
+    def _check_lease(self, s: Session, session_id: int, code: str) -> None:
+        """Refuse to record into a session whose patient another process now leases."""
+        lease = s.get(LeaseRow, code)
+        if lease is not None and lease.owner != self._owner and self._live(lease, self._db_now(s)):
+            raise PatientBusyError(
+                f"session {session_id} cannot be recorded: patient {code} is now leased by "
+                f"another process (session {lease.session_id}); this process lost its lease "
+                f"(was it paused longer than {self._lease_ttl.total_seconds():g} s?)"
+            )
+
     # -- sessions --------------------------------------------------------------------------
 
     def start_session(self, patient_code: str, manifest: Mapping[str, Any]) -> int:
@@ -247,33 +516,62 @@ class Store:
         ``manifest`` is whatever makes the session reproducible (software version, device,
         controller and its parameters, supervisor limits, patient preset or code, seed); it
         must be JSON and free of personal identifiers.
+
+        Takes the patient's lease (see :meth:`lease_patient`) when this Store does not hold it
+        yet, and then releases it in :meth:`end_session`. PatientBusyError when another process
+        holds it, or when this Store already records a running session of the patient.
         """
         code = validate_code(patient_code)
         checked = cast(dict[str, Any], check_payload("manifest", manifest, identifiers=True))
-        with self._transaction() as s:
-            _patient(s, code)
-            row = SessionRow(
-                patient_code=code,
-                started_at=_now(),
-                ended_at=None,
-                status="running",
-                manifest=checked,
-            )
-            s.add(row)
-            s.flush()
-            return row.id
+        with self._lease_lock:
+            implicit = not self.holds_lease(code)
+            if implicit:
+                self._acquire(code)
+            try:
+                with self._transaction(write=True) as s:
+                    lease = self._take(s, code)  # still ours (or taken back)
+                    if lease.session_id is not None:
+                        current = s.get(SessionRow, lease.session_id)
+                        if current is not None and current.status == "running":
+                            raise PatientBusyError(
+                                f"patient {code} is already in session {current.id} of this "
+                                "process: end it before starting another"
+                            )
+                    row = SessionRow(
+                        patient_code=code,
+                        started_at=_now(),
+                        ended_at=None,
+                        status="running",
+                        manifest=checked,
+                    )
+                    s.add(row)
+                    s.flush()
+                    lease.session_id = row.id
+                    session_id = row.id
+            except BaseException:
+                if implicit:
+                    self._release(code)
+                raise
+            if implicit:
+                self._implicit[session_id] = code
+        return session_id
 
     def end_session(
         self, session_id: int, status: Literal["completed", "aborted"] = "completed"
     ) -> None:
-        """Close a running session as "completed" or "aborted" (end time: now, UTC)."""
+        """Close a running session as "completed" or "aborted" (end time: now, UTC); release the
+        lease :meth:`start_session` took for it."""
         if status not in ("completed", "aborted"):
             raise StoreError('a session ends as "completed" or "aborted"')
         session_id = _whole("session_id", session_id)
-        with self._transaction() as s:
+        with self._transaction(write=True) as s:
             row = _running(s, session_id, "end it")
             row.status = status
             row.ended_at = _now()
+        with self._lease_lock:
+            code = self._implicit.pop(session_id, None)
+            if code is not None:
+                self._release(code)
 
     def list_sessions(self, patient_code: str | None = None) -> list[SessionInfo]:
         """Sessions (of one patient when given), oldest first, with their trial counts."""
@@ -366,7 +664,8 @@ class Store:
         table = ticks_table(ticks) if ticks is not None else None
 
         with self._transaction() as s:
-            _running(s, session_id, "record a trial")
+            row = _running(s, session_id, "record a trial")
+            self._check_lease(s, session_id, row.patient_code)
             _trial_free(s, session_id, index)
 
         relpath = None
@@ -374,8 +673,9 @@ class Store:
             relpath = tick_relpath(session_id, index)
             write_ticks_atomic(self._ticks_dir / relpath, table)
         try:
-            with self._transaction() as s:
-                _running(s, session_id, "record a trial")
+            with self._transaction(write=True) as s:
+                row = _running(s, session_id, "record a trial")
+                self._check_lease(s, session_id, row.patient_code)
                 _trial_free(s, session_id, index)
                 s.add(
                     TrialRow(
@@ -388,14 +688,19 @@ class Store:
                         summary=checked_summary,
                         controller_state=checked_state,
                         ticks_path=relpath,
+                        n_ticks=None if table is None else table.num_rows,
                     )
                 )
-        except (StoreError, IntegrityError) as exc:
-            # Nothing was committed, so the file just written belongs to no row. (On any other
-            # failure the commit may have happened: keep the file, check() reports an orphan.)
-            if relpath is not None:
+        except StoreError as exc:
+            # Refused, or a write the database refused: nothing was committed, so the file just
+            # written belongs to no row. (On a damaged or failing database the commit may have
+            # happened: keep the file; check() reports it if it is an orphan.)
+            uncommitted = not isinstance(exc, StoreDatabaseError) or isinstance(
+                exc, StoreConflictError | StoreReadOnlyError | StoreLockedError
+            )
+            if relpath is not None and uncommitted:
                 self._remove_quietly(self._ticks_dir / relpath)
-            if isinstance(exc, IntegrityError):
+            if isinstance(exc, StoreConflictError):
                 raise StoreError(f"session {session_id} already has trial {index}") from exc
             raise
         # the trial is recorded in full: its journal (if one was kept) has served
@@ -416,7 +721,8 @@ class Store:
             "started_s": _seconds("started_s", started_s),
         }
         with self._transaction() as s:
-            _running(s, session_id, "journal a trial")
+            row = _running(s, session_id, "journal a trial")
+            self._check_lease(s, session_id, row.patient_code)
             _trial_free(s, session_id, index)
         return TrialJournal(self._ticks_dir / journal_relpath(session_id, index), meta)
 
@@ -442,8 +748,9 @@ class Store:
         checked = check_payload("detail", detail, optional=True)
         if trial_index is not None:
             trial_index = _whole("trial_index", trial_index)
-        with self._transaction() as s:
-            _running(s, session_id, "record an event")
+        with self._transaction(write=True) as s:
+            row = _running(s, session_id, "record an event")
+            self._check_lease(s, session_id, row.patient_code)
             s.add(
                 EventRow(
                     session_id=session_id,
@@ -501,7 +808,7 @@ class Store:
         with self._transaction() as s:
             _session(s, session_id)
             found = s.execute(
-                select(TrialRow.ticks_path).where(
+                select(TrialRow.ticks_path, TrialRow.ticks_lost).where(
                     TrialRow.session_id == session_id, TrialRow.trial_index == trial_index
                 )
             ).first()
@@ -509,6 +816,11 @@ class Store:
             raise StoreError(f"session {session_id} has no trial {trial_index}")
         relpath = found.ticks_path
         if relpath is None:
+            if found.ticks_lost:
+                raise StoreError(
+                    f"trial {trial_index} of session {session_id}: its ticks are lost "
+                    f"({found.ticks_lost})"
+                )
             raise StoreError(f"trial {trial_index} of session {session_id} has no tick stream")
         table = read_ticks(self._ticks_dir / relpath)
         return table.to_pandas() if as_frame else table_arrays(table)
@@ -516,15 +828,106 @@ class Store:
     # -- consistency -----------------------------------------------------------------------
 
     def check(self, repair: bool = False) -> CheckReport:
-        """Find what a crash can leave behind, and repair it when asked.
+        """Verify the store, and repair what can be repaired when asked.
 
-        Finds sessions left "running" (marked "aborted" when repairing; their end time stays
-        unknown), trial rows whose tick file is missing (reported only: the row keeps its
-        summary and controller state), and tick files no row points at, including temporary
-        files of an interrupted write (removed when repairing). Run it while no session is
-        being recorded: a live session looks exactly like one left running by a crash.
+        Verifies: the database (SQLite's ``PRAGMA integrity_check``; PostgreSQL has none to run
+        and keeps its own pages' checksums), sessions left "running" by a process that is gone,
+        every tick file (readable, with the row count its trial recorded; older trials for
+        readability only), tick files no row points at (and temporary files of an interrupted
+        write), journals of interrupted trials. See :class:`CheckReport` for what each finding
+        means and what ``repair`` does with it.
+
+        A session whose patient lease is live is being recorded: it is reported as live and left
+        alone (never marked aborted; its files and journals are not touched). A damaged database
+        is never repaired (nothing is repaired then: rows read from it cannot be trusted to say
+        which files are orphans); the report says so.
         """
-        with self._transaction() as s:
+        problems: list[str] = []
+        if self._sqlite:
+            try:
+                with self._transaction() as s:
+                    problems += integrity_problems(s.connection())
+            except StoreError as exc:
+                problems.append(str(exc))
+        repair_db = repair and not problems
+        try:
+            found = self._check_rows(repair_db)
+        except StoreError as exc:
+            problems.append(str(exc))
+            return CheckReport(
+                running_sessions=(),
+                missing_ticks=(),
+                orphan_files=(),
+                repaired=repair,
+                database_problems=tuple(problems),
+                integrity_checked=self._sqlite,
+                unrepaired=(_NOT_REPAIRED,) if repair else (),
+            )
+        live, crashed, rows, lost, empty = found
+        live_dirs = {f"session-{sid}" for sid in live}
+
+        missing, damaged = [], []
+        for sid, idx, path, n in rows:
+            what = tick_file_problem(self._ticks_dir / path, n)
+            if what == "missing":
+                missing.append((sid, idx))
+            elif what is not None:
+                damaged.append((sid, idx, what))
+        referenced = {path for _, _, path, _ in rows}
+        orphans = [
+            p
+            for p in self._tick_files()
+            if p not in referenced and p.split("/")[0] not in live_dirs
+        ]
+        interrupted, bad_journals = [], []
+        journals = []
+        for rel in self._journal_files():
+            if rel.split("/")[0] in live_dirs:
+                continue  # a trial in progress
+            sid, idx = (int(g) for g in cast(Any, JOURNAL_FILE.fullmatch(rel)).groups())
+            try:
+                meta, cols = read_journal(self._ticks_dir / rel)
+            except StoreError:
+                bad_journals.append(rel)
+                continue
+            n = len(next(iter(cols.values()))) if cols else 0
+            interrupted.append((sid, idx, n))
+            journals.append((rel, sid, idx, meta, cols))
+
+        unrepaired: list[str] = []
+        if repair and problems:
+            unrepaired.append(_NOT_REPAIRED)
+        elif repair:
+            unrepaired += self._repair_files(
+                live, missing, damaged, orphans, journals, bad_journals
+            )
+        return CheckReport(
+            running_sessions=crashed,
+            missing_ticks=tuple(missing),
+            orphan_files=tuple(self._ticks_dir / rel for rel in orphans),
+            repaired=repair,
+            interrupted_trials=tuple(interrupted),
+            live_sessions=live,
+            damaged_ticks=tuple(damaged),
+            damaged_journals=tuple(self._ticks_dir / rel for rel in bad_journals),
+            database_problems=tuple(problems),
+            integrity_checked=self._sqlite,
+            lost_ticks=lost,
+            empty_patients=empty,
+            unrepaired=tuple(unrepaired),
+        )
+
+    def _check_rows(self, repair: bool) -> tuple[Any, ...]:
+        """From the tables: (live sessions, sessions left running, trials with a tick file
+        ``(sid, index, path, n_ticks)``, trials with lost ticks, empty patients); the sessions
+        left running are marked aborted when ``repair``."""
+        with self._transaction(write=repair) as s:
+            now = self._db_now(s)
+            leased = {
+                lease.session_id
+                for lease in s.scalars(select(LeaseRow))
+                if lease.session_id is not None and self._live(lease, now)
+            }
             running = tuple(
                 s.scalars(
                     select(SessionRow.id)
@@ -532,42 +935,114 @@ class Store:
                     .order_by(SessionRow.id)
                 )
             )
-            rows = s.execute(
-                select(TrialRow.session_id, TrialRow.trial_index, TrialRow.ticks_path)
-                .where(TrialRow.ticks_path.is_not(None))
-                .order_by(TrialRow.session_id, TrialRow.trial_index)
-            ).all()
-            if repair and running:
-                s.execute(
-                    update(SessionRow).where(SessionRow.id.in_(running)).values(status="aborted")
+            live = tuple(sid for sid in running if sid in leased)
+            crashed = tuple(sid for sid in running if sid not in leased)
+            rows = [
+                (r.session_id, r.trial_index, r.ticks_path, r.n_ticks)
+                for r in s.execute(
+                    select(
+                        TrialRow.session_id,
+                        TrialRow.trial_index,
+                        TrialRow.ticks_path,
+                        TrialRow.n_ticks,
+                    )
+                    .where(TrialRow.ticks_path.is_not(None))
+                    .order_by(TrialRow.session_id, TrialRow.trial_index)
                 )
-                for sid in running:
+            ]
+            lost = tuple(
+                (r.session_id, r.trial_index, r.ticks_lost)
+                for r in s.execute(
+                    select(TrialRow.session_id, TrialRow.trial_index, TrialRow.ticks_lost)
+                    .where(TrialRow.ticks_lost.is_not(None))
+                    .order_by(TrialRow.session_id, TrialRow.trial_index)
+                )
+            )
+            with_sessions = select(SessionRow.id).where(SessionRow.patient_code == PatientRow.code)
+            empty = tuple(
+                row.code
+                for row in s.scalars(
+                    select(PatientRow).where(~with_sessions.exists()).order_by(PatientRow.code)
+                )
+                if not (row.attributes or {}).get("clinical_outcomes")
+            )
+            if repair and crashed:
+                s.execute(
+                    update(SessionRow)
+                    .where(SessionRow.id.in_(crashed), SessionRow.status == "running")
+                    .values(status="aborted")
+                )
+                for sid in crashed:
                     log.warning("session %d was left running: marked aborted", sid)
-        referenced = {path for _, _, path in rows}
-        missing = tuple(
-            (sid, idx) for sid, idx, path in rows if not (self._ticks_dir / path).is_file()
-        )
-        orphans = tuple(p for p in self._tick_files() if p not in referenced)
-        if repair:
-            for rel in orphans:
-                self._remove_quietly(self._ticks_dir / rel)
-                log.warning("removed orphan tick file %s", self._ticks_dir / rel)
-        interrupted = []
-        for rel in self._journal_files():
-            sid, idx = (int(g) for g in JOURNAL_FILE.fullmatch(rel).groups())
-            meta, cols = read_journal(self._ticks_dir / rel)
-            n = len(next(iter(cols.values()))) if cols else 0
-            interrupted.append((sid, idx, n))
-            if repair:
+        return live, crashed, rows, lost, empty
+
+    def _repair_files(
+        self,
+        live: tuple[int, ...],
+        missing: list[tuple[int, int]],
+        damaged: list[tuple[int, int, str]],
+        orphans: list[str],
+        journals: list[tuple[str, int, int, dict[str, Any], dict[str, np.ndarray]]],
+        bad_journals: list[str],
+    ) -> list[str]:
+        """Repair what :meth:`check` found (outside live sessions); return what it could not."""
+        failed: list[str] = []
+        today = f"{_now():%Y-%m-%d}"
+        for sid, idx in missing:
+            if sid in live:
+                failed.append(f"session {sid} is live: trial {idx}'s missing ticks left alone")
+                continue
+            self._mark_lost(sid, idx, f"tick file missing, found by store check on {today}")
+        for sid, idx, what in damaged:
+            if sid in live:
+                failed.append(f"session {sid} is live: trial {idx}'s damaged ticks left alone")
+                continue
+            rel = tick_relpath(sid, idx)
+            moved = self._move_aside(rel)
+            if moved is None:
+                failed.append(f"session {sid} trial {idx}: could not move {rel} aside")
+                continue
+            self._mark_lost(sid, idx, f"tick file damaged ({what}), moved to {moved} on {today}")
+        for rel in orphans:
+            self._remove_quietly(self._ticks_dir / rel)
+            log.warning("removed orphan tick file %s", self._ticks_dir / rel)
+        for rel, sid, idx, meta, cols in journals:
+            try:
                 self._recover_journal(sid, idx, meta, cols)
-                self._remove_quietly(self._ticks_dir / rel)
-        return CheckReport(
-            running_sessions=running,
-            missing_ticks=missing,
-            orphan_files=tuple(self._ticks_dir / rel for rel in orphans),
-            repaired=repair,
-            interrupted_trials=tuple(interrupted),
-        )
+            except StoreError as exc:
+                failed.append(f"session {sid} trial {idx}: journal not recovered ({exc})")
+                continue
+            self._remove_quietly(self._ticks_dir / rel)
+        for rel in bad_journals:
+            if self._move_aside(rel) is None:
+                failed.append(f"could not move the damaged journal {rel} aside")
+        return failed
+
+    def _mark_lost(self, session_id: int, index: int, note: str) -> None:
+        """The trial keeps its row (summary, controller state); its ticks are marked lost."""
+        with self._transaction(write=True) as s:
+            s.execute(
+                update(TrialRow)
+                .where(TrialRow.session_id == session_id, TrialRow.trial_index == index)
+                .values(ticks_path=None, ticks_lost=note)
+            )
+        log.warning("session %d trial %d: %s", session_id, index, note)
+
+    def _move_aside(self, rel: str) -> str | None:
+        """Move a file of the ticks folder into ``damaged/`` (same relative path, a number added
+        if taken); its new relative path, or None when it could not be moved."""
+        target = Path(DAMAGED_DIR) / rel
+        n = 1
+        while (self._ticks_dir / target).exists():
+            target = Path(DAMAGED_DIR) / f"{rel}.{n}"
+            n += 1
+        try:
+            (self._ticks_dir / target).parent.mkdir(parents=True, exist_ok=True)
+            shutil.move(self._ticks_dir / rel, self._ticks_dir / target)
+        except OSError as exc:
+            log.warning("could not move %s aside: %s", self._ticks_dir / rel, exc)
+            return None
+        return target.as_posix()
 
     def _journal_files(self) -> list[str]:
         if not self._ticks_dir.is_dir():
@@ -603,7 +1078,7 @@ class Store:
         started = float(meta.get("started_s", 0.0))
         times = cols.get("time_s")
         ended = float(times[-1]) if times is not None and n else started
-        with self._transaction() as s:
+        with self._transaction(write=True) as s:
             s.add(
                 TrialRow(
                     session_id=session_id,
@@ -615,6 +1090,7 @@ class Store:
                     summary={"interrupted": True, "recovered_ticks": n},
                     controller_state=None,
                     ticks_path=relpath,
+                    n_ticks=n if relpath is not None else None,
                 )
             )
         log.warning("session %d trial %d: %d journaled ticks recovered", session_id, index, n)
@@ -622,10 +1098,20 @@ class Store:
     # -- internals -------------------------------------------------------------------------
 
     @contextmanager
-    def _transaction(self) -> Iterator[Session]:
+    def _transaction(self, write: bool = False) -> Iterator[Session]:
+        """One transaction; ``write`` takes the write lock first (SQLite ``BEGIN IMMEDIATE``).
+        Every database error inside becomes a one-line StoreError naming the store."""
         self._require_open()
-        with self._sessionmaker.begin() as s:
-            yield s
+        maker = self._writer if write else self._reader
+        try:
+            with maker.begin() as s:
+                yield s
+        except StoreError:
+            raise
+        except Exception as exc:
+            if is_database_error(exc):
+                raise database_error(exc, self._where) from exc
+            raise
 
     def _require_open(self) -> None:
         if self._closed:
@@ -650,69 +1136,10 @@ class Store:
             log.warning("could not remove %s: %s", path, exc)
 
 
-# -- opening ------------------------------------------------------------------------------
-
-
-def _resolve_database(database: str | os.PathLike[str]) -> tuple[URL, Path | None]:
-    """The SQLAlchemy URL of ``database`` and, for a SQLite file, the file's absolute path."""
-    text = os.fspath(database)
-    if not isinstance(text, str):
-        raise StoreError("the store database must be a path or a URL string")
-    if "://" not in text:
-        path = Path(text).expanduser().absolute()
-        return URL.create("sqlite", database=str(path)), path
-    try:
-        url = make_url(text)
-    except ArgumentError as exc:
-        raise StoreError(f"cannot parse the store database URL: {exc}") from exc
-    if url.get_backend_name() != "sqlite":
-        return url, None
-    name = url.database
-    if not name or name == ":memory:" or name.startswith("file:") or "uri" in url.query:
-        return url, None
-    path = Path(name).expanduser().absolute()
-    return url.set(database=str(path)), path
-
-
-def _shown(url: URL) -> str:
-    return url.render_as_string(hide_password=True)
-
-
-def _sqlite_pragmas(dbapi_connection: Any, connection_record: Any) -> None:
-    """Per connection: WAL journal, NORMAL sync (survives a process crash), foreign keys on."""
-    cursor = dbapi_connection.cursor()
-    try:
-        cursor.execute("PRAGMA journal_mode=WAL")
-        cursor.execute("PRAGMA synchronous=NORMAL")
-        cursor.execute("PRAGMA foreign_keys=ON")
-    finally:
-        cursor.close()
-
-
-def _prepare_schema(conn: Connection, where: str) -> None:
-    """Refuse a newer schema, create missing tables, record the schema version."""
-    version: str | None = None
-    if inspect(conn).has_table(MetaEntry.__tablename__):
-        version = conn.execute(
-            select(MetaEntry.value).where(MetaEntry.key == SCHEMA_VERSION_KEY)
-        ).scalar_one_or_none()
-    if version is not None:
-        try:
-            number = int(version)
-        except ValueError:
-            raise StoreError(
-                f"the store database {where} has an unreadable schema version"
-            ) from None
-        if number > SCHEMA_VERSION:
-            raise StoreError(
-                f"the store database {where} has schema version {number}, newer than the "
-                f"{SCHEMA_VERSION} this asneeded knows: upgrade asneeded to open it"
-            )
-    Base.metadata.create_all(conn)
-    if version is None:
-        conn.execute(
-            MetaEntry.__table__.insert().values(key=SCHEMA_VERSION_KEY, value=str(SCHEMA_VERSION))
-        )
+_NOT_REPAIRED = (
+    "the database is damaged and was not repaired (nor anything else: its rows cannot be "
+    "trusted); restore the store from a backup, after copying the damaged file aside"
+)
 
 
 # -- validation and lookups ---------------------------------------------------------------
@@ -767,8 +1194,13 @@ def _patient_row(code: str, preset: str | None, attributes: dict[str, Any]) -> P
     return PatientRow(code=code, preset=preset, created_at=_now(), attributes=attributes)
 
 
-def _patient(s: Session, code: str) -> PatientRow:
-    row = s.get(PatientRow, code)
+def _patient(s: Session, code: str, *, lock: bool = False) -> PatientRow:
+    """The patient's row (locked for update, and read afresh, when ``lock``)."""
+    row = (
+        s.get(PatientRow, code, with_for_update=True, populate_existing=True)
+        if lock
+        else s.get(PatientRow, code)
+    )
     if row is None:
         raise StoreError(f"unknown patient {code}")
     return row
@@ -814,6 +1246,8 @@ def _trial_record(row: TrialRow) -> TrialRecord:
         summary=row.summary,
         controller_state=row.controller_state,
         ticks_path=row.ticks_path,
+        n_ticks=row.n_ticks,
+        ticks_lost=row.ticks_lost,
     )
 
 

@@ -106,12 +106,40 @@ def read_ticks(path: Path) -> pa.Table:
     """Read a tick file; StoreError naming the file when it is missing or unreadable."""
     if not path.is_file():
         raise StoreError(
-            f"the tick file {path} is missing; Store.check() lists every trial without its file"
+            f"the tick file {path} is missing: run `asneeded store check` (--repair marks the "
+            "trial's ticks lost)"
         )
     try:
         return pq.read_table(path)
     except (OSError, pa.ArrowException) as exc:
-        raise StoreError(f"cannot read the tick file {path}: {exc}") from exc
+        raise StoreError(
+            f"cannot read the tick file {path} ({_first_line(exc)}): it is damaged; run "
+            "`asneeded store check` (--repair moves it aside and marks the trial's ticks lost)"
+        ) from exc
+
+
+def tick_file_problem(path: Path, n_rows: int | None) -> str | None:
+    """What is wrong with a tick file, in a few words; None when every row group reads and the
+    row count is ``n_rows`` (not compared when None: a trial recorded before schema 2)."""
+    if not path.is_file():
+        return "missing"
+    try:
+        with pq.ParquetFile(path) as pf:
+            found = 0
+            for i in range(pf.num_row_groups):  # one row group at a time: bounded memory
+                found += pf.read_row_group(i).num_rows
+            declared = pf.metadata.num_rows
+    except (OSError, pa.ArrowException, ValueError) as exc:
+        return f"unreadable: {_first_line(exc)}"
+    if found != declared:
+        return f"{found} readable rows of {declared}"
+    if n_rows is not None and found != n_rows:
+        return f"{found} rows, the trial recorded {n_rows}"
+    return None
+
+
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
 
 
 def table_arrays(table: pa.Table) -> dict[str, NDArray[np.generic]]:
