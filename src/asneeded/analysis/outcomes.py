@@ -14,17 +14,24 @@ Scales (per arm; the paper cites Lyle 1981, Bohannon & Smith 1987, Kalsi-Ryan et
 measure                      range     notes
 ===========================  ========  ====================================================
 arat                         0–57      19 items scored 0–3
-mas                          0–4       Modified Ashworth; "1+" is entered as 1.5; a mean over
-                                       the tested muscle groups may be fractional
+mas                          0, 1, 1+, Modified Ashworth: an ordinal grade, nothing between
+                             2, 3, 4   (1+ is kept as 1.5)
 grassp_strength              0–50      10 upper-limb muscles, each 0–5
 grassp_sensation             0–24      dorsal + palmar, 3 locations each, 0–4
 grassp_prehension_ability    0–12      qualitative grasping, 3 grasps, 0–4
 grassp_prehension_performance 0–30     quantitative: 6 tasks, 0–5
-grip_n, pinch_n              ≥ 0 N     dynamometer force
+grip_n                       0–1000 N  hand dynamometer (Jamar: full scale 90 kgf = 883 N)
+pinch_n                      0–300 N   pinch gauge (full scale 30 kgf = 294 N)
 ===========================  ========  ====================================================
 
+The force ranges are the instruments' full scales with a margin: no hand reaches 1000 N of grip
+or 300 N of pinch on them, so a larger value is a typing or unit error (kgf, lbf), refused.
+
 Every field is optional (a measure not taken is None); a value outside its scale is refused with
-the scale in the message.
+the scale in the message. :func:`record_outcomes` merges a visit per measure: a measure given
+replaces only that measure (the change is returned, old -> new), ``clear`` removes one, the other
+measures and visits are kept; the whole merge is one atomic edit of the patient's attributes
+(:meth:`asneeded.store.Store.edit_attributes`), so concurrent recorders lose nothing.
 """
 
 from __future__ import annotations
@@ -32,15 +39,17 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, fields
-from typing import Any
+from typing import Any, cast
 
 import pandas as pd
 
 from asneeded._validation import ParameterError
 
 __all__ = [
+    "MAS_GRADES",
     "MEASURES",
     "VISITS",
+    "OutcomeChange",
     "OutcomeRecord",
     "load_outcomes",
     "outcomes_anova",
@@ -60,9 +69,14 @@ MEASURES: dict[str, tuple[float, float | None]] = {
     "grassp_sensation": (0.0, 24.0),
     "grassp_prehension_ability": (0.0, 12.0),
     "grassp_prehension_performance": (0.0, 30.0),
-    "grip_n": (0.0, None),
-    "pinch_n": (0.0, None),
+    "grip_n": (0.0, 1000.0),
+    "pinch_n": (0.0, 300.0),
 }
+
+#: The Modified Ashworth grades (1+ is 1.5).
+MAS_GRADES = (0.0, 1.0, 1.5, 2.0, 3.0, 4.0)
+
+_ATTRIBUTE = "clinical_outcomes"
 
 _INTEGER = {
     "arat",
@@ -103,10 +117,15 @@ class OutcomeRecord:
                 raise ParameterError(f"{f.name} must be a number, got {v!r}")
             lo, hi = MEASURES[f.name]
             if not math.isfinite(v) or v < lo or (hi is not None and v > hi):
-                scale = f"{lo:g} to {hi:g}" if hi is not None else f">= {lo:g}"
+                unit = " N" if f.name.endswith("_n") else ""
+                scale = f"{lo:g} to {hi:g}{unit}" if hi is not None else f">= {lo:g}{unit}"
                 raise ParameterError(f"{f.name} = {v!r} is outside its scale ({scale})")
             if f.name in _INTEGER and float(v) != int(v):
                 raise ParameterError(f"{f.name} is a whole-number score, got {v!r}")
+            if f.name == "mas" and float(v) not in MAS_GRADES:
+                raise ParameterError(
+                    f"mas = {v!r} is not a Modified Ashworth grade (0, 1, 1+, 2, 3 or 4)"
+                )
             object.__setattr__(self, f.name, float(v))
 
     def measures(self) -> dict[str, float]:
@@ -114,20 +133,96 @@ class OutcomeRecord:
         return {k: v for k, v in asdict(self).items() if k != "visit" and v is not None}
 
 
-def record_outcomes(store: Any, patient_code: str, record: OutcomeRecord) -> None:
-    """Store one visit's measures in the patient's record (replacing that visit's earlier
-    entry, keeping the other visits)."""
+@dataclass(frozen=True)
+class OutcomeChange:
+    """What recording did to one measure of one visit: ``old`` -> ``new`` (None: absent)."""
+
+    measure: str
+    old: float | None
+    new: float | None
+
+    def __str__(self) -> str:
+        if self.old is None:
+            return f"{self.measure} {format_measure(self.measure, self.new)} (new)"
+        if self.new is None:
+            return f"{self.measure} {format_measure(self.measure, self.old)} removed"
+        if self.old == self.new:
+            return f"{self.measure} {format_measure(self.measure, self.new)} (unchanged)"
+        old, new = format_measure(self.measure, self.old), format_measure(self.measure, self.new)
+        return f"{self.measure} {old} -> {new} (corrected)"
+
+
+def format_measure(measure: str, value: float | None) -> str:
+    """A measure's value as a clinician writes it (MAS 1.5 is "1+")."""
+    if value is None:
+        return "-"
+    if measure == "mas" and value == 1.5:
+        return "1+"
+    return f"{value:g}"
+
+
+def record_outcomes(
+    store: Any, patient_code: str, record: OutcomeRecord, clear: Iterable[str] = ()
+) -> list[OutcomeChange]:
+    """Merge one visit's measures into the patient's record, per measure; return the changes.
+
+    Each measure of ``record`` replaces that measure of the visit (other measures and visits are
+    kept); each measure named in ``clear`` is removed from the visit (a visit left with no
+    measure is removed). Refused with ParameterError: a record with no measure and nothing to
+    clear, an unknown measure in ``clear``, a measure both given and cleared. The read-modify-
+    write is one atomic :meth:`~asneeded.store.Store.edit_attributes`.
+    """
     if not isinstance(record, OutcomeRecord):
         raise ParameterError("record must be an OutcomeRecord")
-    current = dict((store.get_patient(patient_code).attributes or {}).get("clinical_outcomes", {}))
-    current[record.visit] = record.measures()
-    store.update_attributes(patient_code, {"clinical_outcomes": current})
+    given = record.measures()
+    cleared = list(dict.fromkeys(clear))
+    unknown = [m for m in cleared if m not in MEASURES]
+    if unknown:
+        raise ParameterError(
+            f"cannot clear {', '.join(map(repr, unknown))}: the measures are {', '.join(MEASURES)}"
+        )
+    both = [m for m in cleared if m in given]
+    if both:
+        raise ParameterError(f"{', '.join(both)} given and cleared at once: give one or the other")
+    if not given and not cleared:
+        raise ParameterError(
+            f"no measure given for visit {record.visit}: give at least one (e.g. arat), or "
+            "clear one; nothing was recorded"
+        )
+
+    def merge(attributes: dict[str, Any]) -> list[OutcomeChange]:
+        visits = attributes.setdefault(_ATTRIBUTE, {})
+        if not isinstance(visits, dict):
+            raise ParameterError(f"patient {patient_code}'s stored outcomes are not a visit table")
+        visit = dict(visits.get(record.visit) or {})
+        changes = [OutcomeChange(m, visit.get(m), v) for m, v in given.items()]
+        visit.update(given)
+        changes += [OutcomeChange(m, visit.pop(m, None), None) for m in cleared]
+        if visit:
+            visits[record.visit] = visit
+        else:
+            visits.pop(record.visit, None)
+        return changes
+
+    return cast(list[OutcomeChange], store.edit_attributes(patient_code, merge))
 
 
 def load_outcomes(store: Any, patient_code: str) -> list[OutcomeRecord]:
-    """The patient's stored visits, in visit order."""
-    stored = (store.get_patient(patient_code).attributes or {}).get("clinical_outcomes", {})
-    return [OutcomeRecord(visit=v, **stored[v]) for v in VISITS if v in stored]
+    """The patient's stored visits, in visit order (ParameterError naming the visit for a stored
+    value outside its scale, e.g. one recorded before the scales were enforced)."""
+    stored = (store.get_patient(patient_code).attributes or {}).get(_ATTRIBUTE, {})
+    out = []
+    for v in VISITS:
+        if v not in stored:
+            continue
+        try:
+            out.append(OutcomeRecord(visit=v, **stored[v]))
+        except (ParameterError, TypeError) as exc:
+            raise ParameterError(
+                f"patient {patient_code}, visit {v}: stored outcomes are invalid ({exc}); "
+                "correct the measure with `asneeded outcomes record` or remove it with --clear"
+            ) from None
+    return out
 
 
 def outcomes_table(

@@ -382,6 +382,13 @@ def session_report(store: Store, session_id: int, out: Path) -> Path:
         _faults_html(faults, "Faults (time in s of session time)"),
         _table(per_dof, "Per DOF"),
     ]
+    lost = [  # ticks a store check found missing or damaged: those trials are left out below
+        {"trial": t.index, "dof": t.dof, "kind": t.kind, "ticks_lost": t.ticks_lost}
+        for t in store.get_session(session_id).trials
+        if t.ticks_lost
+    ]
+    if lost:
+        parts.append(_table(pd.DataFrame(lost), "Trials whose ticks are lost (not analysed)"))
     if "attempts" in s:
         att = pd.DataFrame(s["attempts"])
         att.to_csv(out / "attempts.csv", index=False)

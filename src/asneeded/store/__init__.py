@@ -14,10 +14,25 @@ events record what happened and why. SQLite (WAL) is the embedded default, any S
                            summary={"rmse_rad": 0.04}, controller_state={"gain": 12.0},
                            ticks={"t_s": t, "angle_rad": angle})
         store.end_session(sid)
+
+Writes are serialized per transaction (see :mod:`asneeded.store.store`); a patient is recorded by
+one process at a time (``with store.lease_patient(code): ...``, taken implicitly by
+``start_session``); ``Store(path, create=False)`` opens an existing store without creating
+anything; ``store.check()`` verifies the database, tick files and journals.
 """
 
 from asneeded.store.codes import CODE_PATTERN, is_valid_code
-from asneeded.store.errors import PrivacyError, StoreError
+from asneeded.store.errors import (
+    PatientBusyError,
+    PrivacyError,
+    StoreConflictError,
+    StoreDamagedError,
+    StoreDatabaseError,
+    StoreError,
+    StoreLockedError,
+    StoreReadOnlyError,
+)
+from asneeded.store.leases import LEASE_RENEW_S, LEASE_TTL_S
 from asneeded.store.payloads import IDENTIFIER_KEYS
 from asneeded.store.records import (
     CheckReport,
@@ -29,21 +44,30 @@ from asneeded.store.records import (
     TrialRecord,
 )
 from asneeded.store.schema import SCHEMA_VERSION
-from asneeded.store.store import Store
+from asneeded.store.store import RUN_ATTRIBUTE_KEYS, Store
 
 __all__ = [
     "CODE_PATTERN",
     "IDENTIFIER_KEYS",
+    "LEASE_RENEW_S",
+    "LEASE_TTL_S",
+    "RUN_ATTRIBUTE_KEYS",
     "SCHEMA_VERSION",
     "CheckReport",
     "EventRecord",
+    "PatientBusyError",
     "PatientInfo",
     "PrivacyError",
     "SessionDetail",
     "SessionInfo",
     "SessionStatus",
     "Store",
+    "StoreConflictError",
+    "StoreDamagedError",
+    "StoreDatabaseError",
     "StoreError",
+    "StoreLockedError",
+    "StoreReadOnlyError",
     "TrialRecord",
     "is_valid_code",
 ]

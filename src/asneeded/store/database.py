@@ -140,24 +140,28 @@ def database_error(exc: BaseException, where: str) -> StoreDatabaseError:
     reason = (str(orig).strip().splitlines() or [type(orig).__name__])[0]
     low = reason.lower()
     if isinstance(exc, IntegrityError) or isinstance(orig, sqlite3.IntegrityError):
-        return StoreConflictError(f"the store database {where} refused a write ({reason})")
+        return StoreConflictError(f"the store database {where} refused a write ({reason})", reason)
     if any(k in low for k in _READ_ONLY):
         return StoreReadOnlyError(
             f"the store database {where} is read-only ({reason}): nothing was written; use an "
-            "account that may write the file and its folder, or work on a copy"
+            "account that may write the file and its folder, or work on a copy",
+            reason,
         )
     if any(k in low for k in _LOCKED):
         return StoreLockedError(
             f"the store database {where} stayed locked by another process for more than "
-            f"{BUSY_TIMEOUT_S:g} s ({reason}): nothing was written; try again"
+            f"{BUSY_TIMEOUT_S:g} s ({reason}): nothing was written; try again",
+            reason,
         )
     if any(k in low for k in _DAMAGED):
         return StoreDamagedError(
             f"the store database {where} is damaged or unreadable ({reason}): run `asneeded "
-            "store check` to see what is damaged, and restore the store from a backup"
+            "store check` to see what is damaged, and restore the store from a backup",
+            reason,
         )
     return StoreDatabaseError(
-        f"the store database {where} failed ({reason}); `asneeded store check` checks it"
+        f"the store database {where} failed ({reason}); `asneeded store check` checks it",
+        reason,
     )
 
 

@@ -21,7 +21,14 @@ class PatientBusyError(StoreError):
 
 
 class StoreDatabaseError(StoreError):
-    """The database itself failed (the driver's error, translated to one line naming the store)."""
+    """The database itself failed (the driver's error, translated to one line naming the store).
+
+    ``reason`` is the driver's own first line (e.g. ``database disk image is malformed``).
+    """
+
+    def __init__(self, message: str, reason: str = "") -> None:
+        super().__init__(message)
+        self.reason = reason or message
 
 
 class StoreDamagedError(StoreDatabaseError):

@@ -160,6 +160,11 @@ class CheckReport:
             lines.append(
                 f"journal damaged (unreadable): {path}" + (" -> moved to damaged/" if fixed else "")
             )
+        if self.database_problems and not fixed:
+            lines.append(
+                "a damaged database cannot be repaired: restore the store from a backup (copy "
+                "the damaged file aside first)"
+            )
         for what in self.unrepaired:
             lines.append(f"not repaired: {what}")
         if self.ok:

@@ -847,13 +847,12 @@ class Store:
             try:
                 with self._transaction() as s:
                     problems += integrity_problems(s.connection())
-            except StoreError as exc:
-                problems.append(str(exc))
-        repair_db = repair and not problems
+            except StoreDatabaseError as exc:
+                problems.append(f"PRAGMA integrity_check stopped: {exc.reason}")
         try:
-            found = self._check_rows(repair_db)
-        except StoreError as exc:
-            problems.append(str(exc))
+            found = self._check_rows(repair and not problems)
+        except StoreDatabaseError as exc:
+            problems.append(f"its tables cannot be read: {exc.reason}")
             return CheckReport(
                 running_sessions=(),
                 missing_ticks=(),

@@ -139,7 +139,9 @@ def tick_file_problem(path: Path, n_rows: int | None) -> str | None:
 
 
 def _first_line(exc: BaseException) -> str:
-    return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+    """The first sentence of an error's message (pyarrow's go on for several)."""
+    line = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+    return line.split(". ")[0].rstrip(".")
 
 
 def table_arrays(table: pa.Table) -> dict[str, NDArray[np.generic]]:

@@ -10,10 +10,12 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from asneeded._validation import ParameterError
 from asneeded.analysis.outcomes import (
     MEASURES,
     VISITS,
     OutcomeRecord,
+    format_measure,
     load_outcomes,
     outcomes_table,
     prepost_change,
@@ -37,12 +39,20 @@ def record(
     grassp_prehension_performance: int | None = typer.Option(
         None, help="GRASSP performance, 0-30."
     ),
-    grip_n: float | None = typer.Option(None, help="Grip strength, N."),
-    pinch_n: float | None = typer.Option(None, help="Pinch strength, N."),
+    grip_n: float | None = typer.Option(None, help="Grip strength, N (0-1000)."),
+    pinch_n: float | None = typer.Option(None, help="Pinch strength, N (0-300)."),
+    clear: list[str] = typer.Option(
+        [], "--clear", help="Remove this measure from the visit, e.g. --clear arat (repeatable)."
+    ),
     store: str | None = typer.Option(None, help=_STORE_HELP),
     ticks_dir: str | None = typer.Option(None, help=_TICKS_HELP),
 ) -> None:
-    """Record (or correct) one visit's measures of a patient."""
+    """Record (or correct) measures of one visit of a patient.
+
+    Merged per measure: a measure given replaces only that measure of the visit (a correction is
+    printed old -> new), --clear removes one, everything else is kept. At least one measure or
+    --clear is needed.
+    """
     mas_value: float | str | None = mas
     if mas is not None and mas.strip() != "1+":
         try:
@@ -60,9 +70,16 @@ def record(
         grip_n=grip_n,
         pinch_n=pinch_n,
     )
-    with open_store(store, ticks_dir) as db:
-        record_outcomes(db, code, rec)
-    console.print(f"{code}, {visit}: {len(rec.measures())} measure(s) recorded")
+    names = [c.strip().replace("-", "_") for c in clear]
+    if not rec.measures() and not names:
+        raise ParameterError(
+            f"no measure given for visit {visit}: give at least one (e.g. --arat 25) or "
+            "--clear MEASURE; nothing was recorded"
+        )
+    with open_store(store, ticks_dir, create=False) as db:
+        changes = record_outcomes(db, code, rec, clear=names)
+    for change in changes:
+        console.print(f"{code}, {visit}: {change}", markup=False, highlight=False)
 
 
 @outcomes_app.command("show")
@@ -73,7 +90,7 @@ def show(
     as_json: bool = typer.Option(False, "--json", help="One JSON object for scripts."),
 ) -> None:
     """A patient's visits and the pre-post change of each measure (follow-up - baseline)."""
-    with open_store(store, ticks_dir) as db:
+    with open_store(store, ticks_dir, create=False) as db:
         recs = load_outcomes(db, code)
     table = outcomes_table({code: recs})
     change = prepost_change(table) if not table.empty else table
@@ -102,6 +119,7 @@ def show(
             (d[d["visit"] == v]["change"].iloc[0] if len(d[d["visit"] == v]) else None)
             for v in VISITS[1:]
         ]
-        cells = ["-" if v is None or v != v else f"{v:g}" for v in [*values, *deltas]]
+        cells = [format_measure(m, v) if v == v else "-" for v in values]
+        cells += ["-" if v is None or v != v else f"{v:g}" for v in deltas]
         t.add_row(m, *cells)
     console.print(t)
