@@ -26,7 +26,7 @@ def session(
     """One session: per DOF summary, K_D and T_end over its movements, movement quality."""
     from asneeded.apps.report import session_report
 
-    with open_store(store, ticks_dir) as db:
+    with open_store(store, ticks_dir, create=False) as db:
         page = session_report(db, session_id, out or Path(f"report-session-{session_id}"))
     console.print(f"report: {page}")
 
@@ -41,7 +41,7 @@ def patient(
     """One patient's programme: Figs. 5, 6 and 9 with the tables behind them."""
     from asneeded.apps.report import patient_report
 
-    with open_store(store, ticks_dir) as db:
+    with open_store(store, ticks_dir, create=False) as db:
         page = patient_report(db, code, out or Path(f"report-{code}"))
     console.print(f"report: {page}")
 
@@ -55,6 +55,6 @@ def study(
     """Every patient, grouped by controller (AAN, ST): Figs. 5, 6 and 9, trends, tables."""
     from asneeded.apps.report import study_report
 
-    with open_store(store, ticks_dir) as db:
+    with open_store(store, ticks_dir, create=False) as db:
         page = study_report(db, out)
     console.print(f"report: {page}")

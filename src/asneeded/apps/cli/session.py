@@ -40,26 +40,33 @@ _DEVICE_HELP = (
 Dof = StrEnum("Dof", {d.replace("-", "_"): d for d in (*DOFS, "all")})
 
 
-def _data_folder() -> Path:
+def _data_folder(create: bool = True) -> Path:
+    """The user's data folder for asneeded (XDG_DATA_HOME); made when ``create``."""
     base = Path(os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share")
     folder = base / "asneeded"
-    folder.mkdir(parents=True, exist_ok=True)
+    if create:
+        folder.mkdir(parents=True, exist_ok=True)
     return folder
 
 
-def default_store() -> str:
-    """ASNEEDED_STORE, else asneeded.db in the user's data folder (XDG_DATA_HOME)."""
-    return os.environ.get("ASNEEDED_STORE") or str(_data_folder() / "asneeded.db")
+def default_store(create: bool = True) -> str:
+    """ASNEEDED_STORE, else asneeded.db in the user's data folder (XDG_DATA_HOME; the folder is
+    made when ``create``)."""
+    return os.environ.get("ASNEEDED_STORE") or str(_data_folder(create) / "asneeded.db")
 
 
-def open_store(store: str | None, ticks_dir: str | None = None) -> Store:
+def open_store(store: str | None, ticks_dir: str | None = None, *, create: bool = True) -> Store:
     """The store of ``--store`` (default: :func:`default_store`). A database that is not a
     SQLite file (a PostgreSQL URL) keeps its tick files in ``--ticks-dir``, else
-    ASNEEDED_TICKS_DIR, else ``ticks`` in the user's data folder."""
-    where = store or default_store()
+    ASNEEDED_TICKS_DIR, else ``ticks`` in the user's data folder.
+
+    Commands that only read pass ``create=False``: then nothing is created (no folder, no file,
+    no table), and a missing store or a database that is not an asneeded store is a StoreError.
+    """
+    where = store or default_store(create)
     if ticks_dir is None and "://" in where and not where.startswith("sqlite"):
-        ticks_dir = os.environ.get("ASNEEDED_TICKS_DIR") or str(_data_folder() / "ticks")
-    return Store(where, ticks_dir=ticks_dir)
+        ticks_dir = os.environ.get("ASNEEDED_TICKS_DIR") or str(_data_folder(create) / "ticks")
+    return Store(where, ticks_dir=ticks_dir, create=create)
 
 
 _STORE_HELP = "Store path or URL (default: ASNEEDED_STORE or the user data folder)."
@@ -386,7 +393,7 @@ def list_sessions(
     as_json: bool = typer.Option(False, "--json", help="One JSON array for scripts."),
 ) -> None:
     """Every recorded session, oldest first."""
-    with open_store(store, ticks_dir) as db:
+    with open_store(store, ticks_dir, create=False) as db:
         rows = _session_rows(db)
     if as_json:
         typer.echo(json.dumps(rows))
@@ -509,7 +516,7 @@ def show(
     as_json: bool = typer.Option(False, "--json", help="One JSON object for scripts."),
 ) -> None:
     """One session: per DOF the repetitions, mean K_D, final T_end or F_th, trial summaries."""
-    with open_store(store, ticks_dir) as db:
+    with open_store(store, ticks_dir, create=False) as db:
         summary = session_summary(db, session_id)
     if as_json:
         typer.echo(json.dumps(summary))
