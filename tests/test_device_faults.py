@@ -17,7 +17,7 @@ From the recorded ticks and the supervisor's events it checks what the issue ask
 
 and then that the session resumes: the injection is cleared, the device's latch is reset
 (``SerialDevice.reset_fault``), the supervisor sees a fresh sample with no command and is reset
-(as ``therapy._Dof.reset_if_faulted`` does), and a further movement runs without a fault, its
+(as ``therapy._Dof.operator_reset`` does), and a further movement runs without a fault, its
 commands passing the supervisor unchanged and the device's motors enabled again.
 
 ``duplicate`` is the one injection that must not trip: the host drops the repeated frames.
@@ -271,8 +271,10 @@ def _inject(rig: Rig, command: str, clear: bool = True) -> Trial:
     after, span = rig.dev.link_stats(), time.monotonic() - t_before
     if clear:
         _clear(rig.dev)
-    assert "t" in box, f"the injection {command!r} was not sent during the movement"
-    return Trial(command, result, box["t"], rig.sup.time_to_zero(0), before, after, span)
+    if "t" not in box:  # the movement ended before the injection: only a trip can end it so
+        assert result.ended_by == "fault", f"{command!r} was not sent during the movement"
+    injected = box.get("t", math.nan)
+    return Trial(command, result, injected, rig.sup.time_to_zero(0), before, after, span)
 
 
 def _settled_sample(rig: Rig, *, clean: bool, timeout_s: float = 3.0) -> Any:
@@ -302,7 +304,7 @@ def _settled_sample(rig: Rig, *, clean: bool, timeout_s: float = 3.0) -> Any:
 
 def _reset(rig: Rig) -> None:
     """The operator's reset: the device's latch first, then the supervisor (as
-    therapy._Dof.reset_if_faulted): fresh samples with no command (until a fade in progress has
+    therapy._Dof.operator_reset): fresh samples with no command (until a fade in progress has
     ended on the supervisor's clock: reset() is refused while fading), then reset()."""
     dev, sup, runner = rig.dev, rig.sup, rig.runner
     sample = _settled_sample(rig, clean=False)
@@ -354,6 +356,8 @@ def _attempt(
             finally:
                 _clear(rig.dev)
         seen.append(trial.describe())
+        if math.isnan(trial.injected_s):  # a trip before the injection ended the movement
+            continue
         if not _noise(trial, expected):
             if len(seen) > 1:
                 print(f"\n{command}: retried after scheduler noise: {seen[:-1]}")
@@ -361,7 +365,9 @@ def _attempt(
     pytest.fail(f"every attempt was spoiled by scheduler noise: {seen}")
 
 
-def _check_trip(trial: Trial, expected: set[FaultCause], bound_s: float) -> dict[str, float]:
+def _check_trip(
+    trial: Trial, expected: set[FaultCause], bound_s: float, ended_by: str = "fault"
+) -> dict[str, float]:
     """Checks 1-3 of the module; returns the trip delay and the time to zero."""
     t, st, ap = trial.time_s, trial.state, trial.applied
     i = trial.trip
@@ -396,7 +402,9 @@ def _check_trip(trial: Trial, expected: set[FaultCause], bound_s: float) -> dict
     time_to_zero = float(t[z] - t[i])
     assert FADE_S - 1e-9 <= time_to_zero <= FADE_S + SLACK_S, f"zero after {time_to_zero} s"
     assert np.all(ap[z:] == 0.0) and np.all(st[z:] == FAULT), "the torque did not stay zero"
-    assert trial.result.ticks["applied_nm"].shape[0] - z > 50, "too few ticks after the fade"
+    # a powered movement ends once the robot is off (faded and latched): on that tick
+    assert trial.result.ended_by == ended_by, trial.result.ended_by
+    assert trial.result.ticks["applied_nm"].shape[0] == z + 1, "ran on after the robot was off"
     assert trial.sup_time_to_zero == pytest.approx(time_to_zero, abs=1e-12)
     return {"trip_delay_s": delay, "time_to_zero_s": time_to_zero, "tau0_nm": tau0}
 
@@ -614,7 +622,7 @@ def test_disconnect_trips_the_watchdog_and_blocks_the_reset(kernels, record_prop
             seen.append(trial.describe())
             if _noise(trial, {FaultCause.WATCHDOG}):
                 continue  # tripped before the injection: a fresh emulator, a fresh try
-            measured = _check_trip(trial, {FaultCause.WATCHDOG}, WATCHDOG_S + SLACK_S)
+            measured = _check_trip(trial, {FaultCause.WATCHDOG}, WATCHDOG_S + SLACK_S, "lost")
             event = trial.faults[0]
             _report(trial.command, event, measured, WATCHDOG_S + SLACK_S, record_property)
             assert event.value > WATCHDOG_S and event.limit == WATCHDOG_S

@@ -380,7 +380,7 @@ class EmulatorConfig:
     pace: str = "realtime"
     hello_delay_s: float = 0.0
     name: str = "emulated-mahi-exo-ii"
-    firmware: str = f"asneeded-emulator {__version__}"
+    firmware: str = f"asneeded-emulator-{__version__}"
     device_checks: bool = True
     injections: tuple[Injection, ...] = field(default=())
     patient_state_file: str | None = None

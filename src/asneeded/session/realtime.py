@@ -24,12 +24,14 @@ stamps its samples on ``time.monotonic()`` when they arrive (SerialDevice does),
 age is measured on the host, where the watchdog lives. The controller's time advances by the
 device period per tick (its trajectories are in ticks, as in the simulation).
 
-A movement ends early (``MovementResult.ended_by``) when the device's link is lost ("lost":
-a read or write failed, the device's process died), when every unit's supervisor has latched
-a fault and faded to zero ("fault": the robot is off; nothing is gained by running on), or when
-the operator asked to stop (``stop_request`` set: an operator stop with its fade, "stopped").
-So no movement waits longer than its duration plus the watchdog and the fade, whatever the
-device does.
+A movement ends early (``MovementResult.ended_by``) when the device's link is lost ("lost": a
+read or write failed, the device's process died; once the watchdog has tripped and faded), when
+a powered movement's supervisor has latched a fault on every unit and faded to zero ("fault":
+the robot is off; nothing is gained by running on; an unpowered movement goes on measuring),
+when the operator asked to stop
+(``stop_request`` set: an operator stop with its fade, "stopped"), or, paced by the device, when
+no sample has come for :data:`SILENT_END_S` ("silent"). So no movement takes longer than its
+duration, or one second of silence, whatever the device does.
 
 Between movements, :meth:`RealtimeRunner.operator_reset` is the simulated operator: it resets
 only once the cause is gone (the link within the watchdog's budget for
@@ -85,6 +87,9 @@ JOURNAL_EVERY_S = 0.05
 #: Fraction of the range of motion within which a movement counts as having reached its target
 #: when the device reports no patient summary of its own (a real patient).
 REACHED_FRACTION = 0.05
+#: Device pacing: a movement ends ("silent") when no sample has come for this long, s (each tick
+#: waits ``sample_timeout_s``; the watchdog has tripped long before).
+SILENT_END_S = 1.0
 #: Fresh samples, each within the watchdog's budget, finite and not frozen, that show the
 #: simulated operator that a fault's cause is gone before it resets (100 ms at 1 kHz).
 RESET_PROBE_TICKS = 100
@@ -481,19 +486,25 @@ class RealtimeRunner:
             got = dev.wait_sample(cfg.sample_timeout_s)
             sample, primed = (got, True) if got is not None else (sample, False)
         stopping = False
+        silent, silent_limit = 0, math.ceil(SILENT_END_S / cfg.sample_timeout_s)
+        lost: str | None = None
         for k in range(n_ticks):
             if stop_when is not None and k and k % check_every == 0 and stop_when():
                 box["ended_by"] = "stop_when"
                 break
-            if k and not getattr(dev, "connected", True):  # unplugged, or its process died
-                box["ended_by"], box["problem"] = "lost", self.link_lost()
-                break
+            if k and lost is None and not getattr(dev, "connected", True):
+                lost = self.link_lost()  # unplugged, or its process died: fade out, then end
+                box["problem"] = lost
             state = sup.state
-            if k and state.any():
+            if k and state.any() and (ctrl is not None or stopping or lost):
                 off = (state == _STOPPED) | (state == _FAULT)
                 if off.all():  # every unit has faded to zero and latched: the robot is off
-                    box["ended_by"] = "stopped" if stopping else "fault"
+                    box["ended_by"] = "lost" if lost else "stopped" if stopping else "fault"
                     break
+            if silent >= silent_limit:  # lock step with a device that no longer answers
+                box["ended_by"] = "silent"
+                box["problem"] = f"no sample from the device for {SILENT_END_S:g} s"
+                break
             if not stopping and self.stop_request.is_set():
                 sup.stop(self.stop_reason)  # an operator stop, with its fade (not an e-stop)
                 stopping = True
@@ -503,6 +514,12 @@ class RealtimeRunner:
                 sample = dev.read()
             else:
                 fresh = None if primed else dev.wait_sample(cfg.sample_timeout_s)
+                if lost is not None:  # no more samples: the watchdog counts wall time
+                    time.sleep(dt)
+                elif not primed and fresh is None:
+                    silent += 1
+                else:
+                    silent = 0
                 primed = False
                 started = perf()
                 if fresh is not None:
@@ -541,6 +558,8 @@ class RealtimeRunner:
                 rec[6, k] = sup.state
             done = k + 1
             box["progress"] = done  # rows below are complete (the journal reads them)
+        if lost is not None:
+            box["ended_by"] = "lost"
         box["done"] = done
         box["times"] = times
         box["last_position"] = np.asarray(sample.position_rad, dtype=np.float64)

@@ -50,7 +50,8 @@ class MovementResult:
     controller: dict[str, NDArray[Any]] = field(default_factory=dict)
     events: list[SupervisorEvent] = field(default_factory=list)
     #: why it ended: "time" (its duration), "stop_when", or on a real-time device "fault"
-    #: (every unit latched and faded), "lost" (the device's link is gone), "stopped" (operator)
+    #: (powered, every unit latched and faded), "lost" (the device's link is gone), "stopped"
+    #: (operator), "silent" (paced by the device, no sample for a second)
     ended_by: str = "time"
     problem: str | None = None  # for "lost": what happened to the link
 

@@ -265,6 +265,13 @@ class _Dof:
     def faulted(self) -> bool:
         return bool(np.any(self.supervisor.state != 0))
 
+    def new_events(self) -> list[Any]:
+        """The supervisor's events since the last call: a movement's, or those of the idle
+        ticks and resets between movements (so a fault is an event wherever it happens)."""
+        events = self.supervisor.events
+        seen, self._seen = getattr(self, "_seen", 0), len(events)
+        return events[seen:]
+
     def operator_reset(self) -> str | None:
         """The simulated operator resets the supervisor (and the device's latch) once the cause
         is gone; None when done, else why not. Between movements the controller is idle: the
@@ -300,9 +307,10 @@ def _warm_up(cfg: TherapyConfig) -> None:
     ctrl.end_trial(learn=False)
 
 
-def _record_events(store: Store, session_id: int, index: int, res: MovementResult) -> None:
-    """The supervisor's events of one movement, whatever its kind (powered or not)."""
-    for e in res.events:
+def _record_events(store: Store, session_id: int, index: int, d: _Dof) -> None:
+    """The supervisor's events since the last record (a movement's, powered or not, or those
+    between movements), with the trial they belong to (or come before)."""
+    for e in d.new_events():
         store.record_event(
             session_id,
             e.time_s,
@@ -326,7 +334,7 @@ def _record_movement(
     """Record one movement: its events, then its trial. A movement the device's loss or an
     operator stop cut short is kept as ``interrupted-<kind>`` (no controller state: it taught
     the controller nothing), and the session is then given up (SessionAbortedError)."""
-    _record_events(store, session_id, index, res)
+    _record_events(store, session_id, index, d)
     cut = res.ended_by in ("lost", "stopped")
     summary = _summary(res, extra)
     if cut:
@@ -358,12 +366,11 @@ def _ready(
         if stop is not None and stop.is_set():
             raise SessionAbortedError("the operator stopped the session", "OPERATOR_STOP")
         angle = d.start_angle()
+        if not d.faulted and not np.all(np.isfinite(angle)):
+            angle = d.start_angle()  # a NaN angle the supervisor has not judged yet: once more
+        _record_events(store, session_id, index, d)  # a trip between movements is an event
         if not d.faulted and np.all(np.isfinite(angle)):
             return float(angle[0])
-        if not d.faulted:  # a NaN angle the supervisor has not judged yet: one more look
-            angle = d.start_angle()
-            if not d.faulted and np.all(np.isfinite(angle)):
-                return float(angle[0])
         if len(refused) >= RESET_TRIES:
             raise SessionAbortedError(
                 f"the {d.dof} robot stayed in fault: {RESET_TRIES} resets were refused "
@@ -371,6 +378,7 @@ def _ready(
                 "FAULT_PERSISTS",
             )
         why = d.operator_reset()
+        _record_events(store, session_id, index, d)
         t = d.runner.t_s
         if why is None and not d.faulted:
             store.record_event(session_id, t, "supervisor", "operator reset", trial_index=index)
@@ -569,6 +577,8 @@ def _run_session(
             rep = DofReport(dof, (math.degrees(d.rom[0]), math.degrees(d.rom[1])))
             reports.append(rep)
             index = _run_dof(store, session_id, index, d, cfg, per_dof_s, rep, on_movement, stop)
+        for d in dofs.values():  # completed means: the robot is OK at the end, not left faulted
+            _ready(store, session_id, index, d, stop)
     except SessionAbortedError as exc:
         _abort(store, session_id, dofs, exc)
         raise
@@ -597,11 +607,19 @@ def _now(dofs: dict[str, _Dof]) -> float:
 
 
 def _record_timing(store: Store, session_id: int, dofs: dict[str, _Dof]) -> dict[str, Any]:
+    """A real-time device's tick timing (event "timing") and link counters (event "link":
+    frames lost, duplicated, malformed; faults the device reported), per DOF."""
     timing = {}
     for dof, d in dofs.items():
-        if isinstance(d.runner, RealtimeRunner) and d.runner.timing.ticks:
+        if not isinstance(d.runner, RealtimeRunner):
+            continue
+        if d.runner.timing.ticks:
             timing[dof] = d.runner.timing.summary()
             store.record_event(session_id, d.runner.t_s, "timing", dof, {**timing[dof], "dof": dof})
+        stats = getattr(d.device, "link_stats", None)
+        if callable(stats):
+            link = {k: json_value(v) for k, v in stats().items() if k != "last_protocol_error"}
+            store.record_event(session_id, d.runner.t_s, "link", dof, {**link, "dof": dof})
     return timing
 
 

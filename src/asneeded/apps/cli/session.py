@@ -116,7 +116,10 @@ def _print_report(rep: SessionReport) -> None:
 #: The elbow exoskeleton's options (Delgado & Yihun's GUI fields) and their defaults; the MAHI
 #: Exo-II's options with theirs. An option of the other device is refused, not ignored.
 _EXO_DEFAULTS = {"rom": 60.0, "speed": 20.0, "trials": 10, "emg": True, "aan": True, "dwell": 2.0}
-_MAHI_DEFAULTS = {"dof": "elbow", "minutes": 90.0}
+_MAHI_DEFAULTS = {
+    "dof": "elbow", "minutes": 90.0, "evaluation_round_trips": 2, "calibration_s": 4.0,
+    "evaluation_s": 3.0,
+}  # fmt: skip
 #: Exit status of a session that was aborted (its device lost, a fault that did not clear);
 #: a signal's is 128 + its number (130 Ctrl-C, 143 SIGTERM).
 EXIT_ABORTED = 3
@@ -124,7 +127,11 @@ EXIT_ABORTED = 3
 
 def _refuse_others(device: str, given: dict[str, Any], allowed: set[str]) -> None:
     """Options that do not apply to ``device`` are refused by name, not silently ignored."""
-    extra = [f"--{k}" for k, v in given.items() if v not in (None, [], False) and k not in allowed]
+    extra = [
+        "--" + k.replace("_", "-")
+        for k, v in given.items()
+        if v is not None and v is not False and v != [] and k not in allowed
+    ]
     if extra:
         raise ParameterError(f"{', '.join(extra)} do not apply to --device {device}")
 
@@ -235,6 +242,19 @@ def run(
     report: Path | None = typer.Option(
         None, "--report", help="mahi-exo-ii: write the programme's HTML report into this folder."
     ),
+    evaluation_round_trips: int | None = typer.Option(
+        None,
+        "--evaluation-round-trips",
+        min=0,
+        max=20,
+        help="MAHI Exo-II: round trips to each periphery target in the evaluation (default 2).",
+    ),
+    calibration_s: float | None = typer.Option(
+        None, "--calibration-s", help="MAHI Exo-II: each calibration movement, s (default 4)."
+    ),
+    evaluation_s: float | None = typer.Option(
+        None, "--evaluation-s", help="MAHI Exo-II: each evaluation movement, s (default 3)."
+    ),
 ) -> None:
     """Run a virtual therapy programme (MAHI Exo-II) or an elbow-exoskeleton session; record it.
 
@@ -252,7 +272,11 @@ def run(
         )
     exo_given = {"rom": rom, "speed": speed, "trials": trials, "emg": emg, "aan": aan,
                  "dwell": dwell, "out": out}  # fmt: skip
-    mahi_given = {"dof": dof, "minutes": minutes, "report": report}
+    mahi_given = {
+        "dof": dof, "minutes": minutes, "report": report,
+        "evaluation_round_trips": evaluation_round_trips, "calibration_s": calibration_s,
+        "evaluation_s": evaluation_s,
+    }  # fmt: skip
     link_given = {"lockstep": lockstep, "inject": inject}
     if device == "elbow-exo":
         _refuse_others(device, {**mahi_given, **link_given}, set())
@@ -291,11 +315,23 @@ def run(
         raise ParameterError(
             f"--minutes must be more than 0 and at most {MAX_SESSION_MINUTES:g}, got {minutes:g}"
         )
+    m = {k: _MAHI_DEFAULTS[k] if v is None else v for k, v in mahi_given.items() if k in
+         ("evaluation_round_trips", "calibration_s", "evaluation_s")}  # fmt: skip
+    for name in ("calibration_s", "evaluation_s"):
+        if not (math.isfinite(m[name]) and 0.1 <= m[name] <= 60):
+            option = "--" + name.replace("_", "-")
+            raise ParameterError(f"{option} must be from 0.1 to 60 s, got {m[name]:g}")
     setup = min(5.0, minutes / 10)
     cfg = TherapyConfig(
         controller=controller.value,
         dofs=DOFS if dof_name == "all" else (dof_name,),
-        protocol=ProtocolParams(session_minutes=minutes, setup_minutes=setup),
+        protocol=ProtocolParams(
+            session_minutes=minutes,
+            setup_minutes=setup,
+            evaluation_round_trips=m["evaluation_round_trips"],
+            calibration_s=m["calibration_s"],
+        ),
+        evaluation_s=m["evaluation_s"],
         record_ticks=ticks,
     )
     factory, realtime = None, None
