@@ -1,0 +1,188 @@
+"""A session's status, exit code and message tell the truth (issue 11, items 1, 4 and 11).
+
+Through the real console script: a refused run stores nothing; options of the other device are
+refused, not ignored; SIGTERM and Ctrl-C stop a session as an operator stop (aborted, with what
+was kept and the exit status of the signal); a serial session whose emulator is told
+``disconnect`` during training ends aborted with DEVICE_LOST instead of recording more trials.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from asneeded.store import Store
+from clitools import run_cli
+
+SHORT = (
+    "--minutes", "0.3", "--evaluation-round-trips", "1", "--calibration-s", "1",
+    "--evaluation-s", "1",
+)  # fmt: skip
+
+
+def _env(tmp_path: Path) -> dict[str, str]:
+    return {**os.environ, "ASNEEDED_STORE": str(tmp_path / "s.db"), "HOME": str(tmp_path)}
+
+
+def _cmd() -> list[str]:
+    exe = Path(sys.executable).with_name("asneeded")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "asneeded"]
+
+
+def _patients(tmp_path: Path) -> list[str]:
+    if not (tmp_path / "s.db").exists():
+        return []
+    with Store(tmp_path / "s.db") as store:
+        return [p.code for p in store.list_patients()]
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (("--device", "serial:/nonexistent/ttyACM9"), "no serial port"),
+        (("--seed", "-1"), "--seed"),
+        (("--minutes", "1e9"), "at most 480"),
+        (("--minutes", "nan"), "--minutes"),
+        (("--calibration-s", "0"), "--calibration-s"),
+    ],
+)
+def test_a_refused_run_stores_no_patient(tmp_path, args, words):
+    """Each of these was accepted or left an empty patient behind before (issue 11, item 11)."""
+    proc = run_cli("session", "run", "--patient-preset", "isci-moderate", *args, env=_env(tmp_path))
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert words in proc.stderr and "Traceback" not in proc.stderr
+    assert _patients(tmp_path) == []
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (("--inject", "nan@1"), "--inject"),
+        (("--lockstep",), "--lockstep"),
+        (("--rom", "50"), "--rom"),
+        (("--device", "elbow-exo", "--controller", "fsr", "--minutes", "5"), "--minutes"),
+        (("--device", "elbow-exo", "--controller", "fsr", "--dof", "all"), "--dof"),
+        (("--device", "elbow-exo", "--controller", "fsr", "--report", "r"), "--report"),
+        (("--device", "serial:/dev/null", "--inject", "nan"), "--inject"),
+    ],
+)
+def test_options_of_another_device_are_refused_not_ignored(tmp_path, args, named):
+    preset = "delgado-s1" if "elbow-exo" in args else "isci-moderate"
+    proc = run_cli("session", "run", "--patient-preset", preset, *args, env=_env(tmp_path))
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert named in proc.stderr and "Traceback" not in proc.stderr
+    assert _patients(tmp_path) == []
+
+
+def _wait_for_trials(db: Path, n: int, proc: subprocess.Popen, timeout_s: float = 120) -> int:
+    """Wait until the running session has at least ``n`` trials; their number."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        if db.exists():
+            with Store(db) as store:
+                sessions = store.list_sessions()
+                count = len(store.get_session(sessions[-1].id).trials) if sessions else 0
+            if count >= n:
+                return count
+        time.sleep(0.05)
+    raise AssertionError(f"the session did not reach {n} trials: {proc.poll()}")
+
+
+@pytest.mark.parametrize(
+    ("device", "sig", "status"),
+    [
+        (("--dof", "all", "--minutes", "400", "--no-ticks"), signal.SIGTERM, 143),
+        (("--device", "emulator", *SHORT), signal.SIGINT, 130),
+    ],
+    ids=["simulated-SIGTERM", "emulator-SIGINT"],
+)
+def test_a_signal_is_an_operator_stop(tmp_path, device, sig, status):
+    """SIGTERM left the session "running" (exit 143), Ctrl-C exited 130 without a word, left the
+    interrupted trial in its journal and sometimes an orphan tick file (issue 11, item 11)."""
+    db = tmp_path / "s.db"
+    proc = subprocess.Popen(
+        [*_cmd(), "session", "run", "--patient-preset", "isci-moderate", *device],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(tmp_path),
+        cwd=tmp_path,
+    )
+    try:
+        _wait_for_trials(db, 4, proc)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == status, err
+    assert "session aborted" in err and "operator stopped" in err and "Traceback" not in err
+    assert "completed trial(s) kept" in err
+    with Store(db) as store:
+        (session,) = store.list_sessions()
+        detail = store.get_session(session.id)
+        assert str(detail.status) == "aborted"
+        (abort,) = [e for e in detail.events if e.kind == "session"]
+        assert abort.detail["cause"] == "OPERATOR_STOP"
+        assert abort.detail["signal"] == signal.Signals(sig).name
+        for t in detail.trials:  # every trial kept is readable
+            if t.ticks_path is not None:
+                assert len(store.load_ticks(detail.id, t.index)["time_s"]) > 0
+    check = run_cli("store", "check", env=_env(tmp_path))
+    assert check.returncode == 0, check.stdout  # no journal, no orphan tick file left
+
+
+def test_a_disconnect_during_training_on_a_serial_port_aborts(tmp_path):
+    """``disconnect`` typed into the emulator during training: WATCHDOG was named, but the session
+    recorded two more trials and ended "completed" (issue 11, item 1)."""
+    emu = subprocess.Popen(
+        [*_cmd(), "emulate", "--pace", "lockstep"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        bufsize=1,
+        env=_env(tmp_path),
+    )
+    db = tmp_path / "s.db"
+    try:
+        assert emu.stdout is not None and emu.stdin is not None
+        port = emu.stdout.readline().removeprefix("port: ").strip()
+        assert port.startswith("/dev/"), port
+        run = subprocess.Popen(
+            [*_cmd(), "session", "run", "--patient-preset", "isci-moderate", "--lockstep",
+             "--device", f"serial:{port}", *SHORT],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=_env(tmp_path),
+        )  # fmt: skip
+        try:
+            n = _wait_for_trials(db, 7, run)  # calibration, evaluation and a training movement
+            emu.stdin.write("disconnect\n")
+            emu.stdin.flush()
+            _, err = run.communicate(timeout=60)
+        finally:
+            if run.poll() is None:
+                run.kill()
+    finally:
+        if emu.poll() is None:
+            emu.kill()
+        emu.wait(10)
+    assert run.returncode == 3, err
+    assert "session aborted" in err and "device was lost" in err and "Traceback" not in err
+    with Store(db) as store:
+        (session,) = store.list_sessions()
+        detail = store.get_session(session.id)
+        assert str(detail.status) == "aborted"
+        assert any(e.kind == "fault" and e.cause == "DEVICE_LOST" for e in detail.events)
+        # nothing after the disconnect was recorded as a trial done: at most the one cut short
+        later = [t for t in detail.trials if t.index >= n]
+        assert len(later) <= 1 and all(t.kind.startswith("interrupted-") for t in later), later
+        assert all(t.summary.get("completed") is not True for t in later)
