@@ -38,6 +38,8 @@ from asneeded.devices.protocol import (
     cobs_encode,
     decode,
     encode,
+    is_firmware_version,
+    is_model_identifier,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -327,8 +329,88 @@ def test_invalid_vectors_cover_the_failure_kinds():
         "unexpected byte",
         "COBS",
         "exceeds 1024",
+        "HELLO name is not a model identifier",
+        "HELLO firmware string is not a version",
+        "HELLO name of DOF 1 is not an identifier",
     ):
         assert any(needed in r for r in reasons), needed
+
+
+# --------------------------------------------------------------------------- HELLO's strings
+
+FREE_TEXT = "John Smith, born 1980-01-01, john.smith@example.com"
+_ID_CHARS = set("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789._-")
+
+
+def _hello(name: str = "elbow-exo", firmware: str = "1.0.0", dof: str = "elbow") -> Message:
+    return Message(
+        MsgType.HELLO,
+        payload={
+            "rate_hz": 100,
+            "host_timeout_ms": 250,
+            "sensors": 1,
+            "commands": 4,
+            "name": name,
+            "firmware": firmware,
+            "dofs": [
+                {
+                    "name": dof,
+                    "torque_limit_nm": 1.0,
+                    "position_min_rad": 0.0,
+                    "position_max_rad": 1.0,
+                    "encoder_counts_per_rev": 4096,
+                }
+            ],
+        },
+    )
+
+
+def test_free_text_in_hello_is_refused_without_repeating_it():
+    """The issue's device: a HELLO name that is a person's name, birth date and e-mail."""
+    vector = next(v for v in INVALID if "name is free text" in v["name"])
+    with pytest.raises(ProtocolError) as err:
+        decode(bytes.fromhex(vector["hex"]))
+    assert str(err.value) == (
+        "the device's HELLO name is not a model identifier (1-32 of A-Z a-z 0-9 . _ -)"
+    )
+    assert err.value.header is not None and err.value.header[1] == MsgType.HELLO
+    for field in ("name", "firmware", "dof"):
+        with pytest.raises(ProtocolError) as err:
+            encode(_hello(**{field: FREE_TEXT}))  # the encoder refuses it too
+        assert "John" not in str(err.value) and "example" not in str(err.value)
+
+
+def test_hello_strings_at_the_rules_edges():
+    for name in ("a", "0", "A" * 32, "mahi-exo-ii", "elbow_exo.v2", "emulated-mahi-exo-ii"):
+        assert decode(encode(_hello(name=name, dof=name)))["name"] == name
+    for firmware in ("1", "1.4.2", "fw-2.0.1+teensy41", "asneeded-emulator-0.1.0", "9" * 32):
+        assert decode(encode(_hello(firmware=firmware)))["firmware"] == firmware
+    for bad in ("", "A" * 33, "-exo", ".exo", "_exo", "exo 2", "exo\n", "exö", "exo+1", "exo/1"):
+        assert not is_model_identifier(bad), bad
+    for bad in ("", "9" * 33, "+1", "fw 1.0", "1.0\t", "1.0;", "1.0é"):
+        assert not is_firmware_version(bad), bad
+    assert not is_model_identifier(None) and not is_firmware_version(1.0)
+
+
+@settings(max_examples=300, deadline=None)
+@given(name=st.text(max_size=40), firmware=st.text(alphabet="ab1.+- _é", max_size=40))
+def test_hello_accepts_exactly_the_strings_of_the_rules(name: str, firmware: str):
+    """The rules written out (character sets, length, first character) against the module."""
+    name_ok = 1 <= len(name) <= 32 and set(name) <= _ID_CHARS and name[0] not in "._-"
+    fw_ok = (
+        1 <= len(firmware) <= 32
+        and set(firmware) <= _ID_CHARS | {"+"}
+        and firmware[0] not in "._+-"
+    )
+    assert is_model_identifier(name) == name_ok
+    assert is_firmware_version(firmware) == fw_ok
+    if len(name.encode("utf-8")) <= 255 and len(firmware.encode("utf-8")) <= 255:
+        ok = name_ok and fw_ok
+        if ok:
+            assert decode(encode(_hello(name=name, firmware=firmware)))["name"] == name
+        else:
+            with pytest.raises(ProtocolError, match="HELLO"):
+                encode(_hello(name=name, firmware=firmware))
 
 
 # --------------------------------------------------------------------------- CRC and COBS
@@ -418,6 +500,15 @@ def _text(rng: random.Random, most: int) -> str:
     return "".join(rng.choice(_TEXT) for _ in range(rng.randint(0, most)))
 
 
+_IDENT_FIRST = "abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789"
+
+
+def _ident(rng: random.Random, rest: str = "._-") -> str:
+    """A HELLO name (or, with "+" in ``rest``, a firmware version): 1-32 characters."""
+    tail = _IDENT_FIRST + rest
+    return rng.choice(_IDENT_FIRST) + "".join(rng.choice(tail) for _ in range(rng.randint(0, 31)))
+
+
 def _value(rng: random.Random) -> float:
     if rng.random() < 0.08:
         return rng.choice([0.0, -0.0, NAN, INF, -INF, f32(1e-45), f32(3.4028234663852886e38)])
@@ -436,11 +527,11 @@ def random_message(rng: random.Random) -> Message:
             "host_timeout_ms": rng.randrange(65536),
             "sensors": rng.randrange(32),
             "commands": rng.randrange(8),
-            "name": _text(rng, 30),
-            "firmware": _text(rng, 60),
+            "name": _ident(rng),
+            "firmware": _ident(rng, "._+-"),
             "dofs": [
                 {
-                    "name": _text(rng, 16),
+                    "name": _ident(rng),
                     "torque_limit_nm": _value(rng),
                     "position_min_rad": _value(rng),
                     "position_max_rad": _value(rng),

@@ -14,9 +14,11 @@ import json
 import math
 import os
 import select
+import struct
 import threading
 import time
 import tty
+import zlib
 from collections.abc import Callable, Iterator
 
 import numpy as np
@@ -34,7 +36,10 @@ from asneeded.devices.protocol import (
     FrameReader,
     Message,
     MsgType,
+    cobs_encode,
     encode,
+    is_firmware_version,
+    is_model_identifier,
 )
 from asneeded.devices.serial_device import (
     DeviceRefusedError,
@@ -82,7 +87,10 @@ class FakeBoard:
         take_host_timeout: bool = True,
         reset_refusal: str | None = None,
         patient: dict | None = None,
+        hello_name: str = "fake-board",
+        hello_firmware: str = "fake-0.1",
     ) -> None:
+        self.hello_name, self.hello_firmware = hello_name, hello_firmware
         self.dofs, self.sensors, self.commands = dofs, sensors, commands
         self.stream_hz, self.hello_after_s, self.answer_hello = (
             stream_hz,
@@ -150,18 +158,42 @@ class FakeBoard:
             self.seq = (self.seq + n) & 0xFFFF
 
     def hello(self) -> None:
-        self.send(
-            MsgType.HELLO,
-            {
-                "rate_hz": int(self.stream_hz or 1000),
-                "host_timeout_ms": 250,
-                "sensors": self.sensors,
-                "commands": self.commands,
-                "name": "fake-board",
-                "firmware": "fake 0.1",
-                "dofs": list(self.dofs),
-            },
-        )
+        payload = {
+            "rate_hz": int(self.stream_hz or 1000),
+            "host_timeout_ms": 250,
+            "sensors": self.sensors,
+            "commands": self.commands,
+            "name": self.hello_name,
+            "firmware": self.hello_firmware,
+            "dofs": list(self.dofs),
+        }
+        names = [self.hello_name, *(d["name"] for d in self.dofs)]
+        if all(map(is_model_identifier, names)) and is_firmware_version(self.hello_firmware):
+            self.send(MsgType.HELLO, payload)
+        else:  # encode() refuses such a HELLO: build the frame by the document's layout
+            self.write(self.raw_hello(payload))
+
+    def raw_hello(self, p: dict) -> bytes:
+        """A HELLO frame whatever its strings (docs/protocol.md: header, payload, CRC-32, COBS)."""
+
+        def text(s: str) -> bytes:
+            raw = s.encode("utf-8")
+            return bytes([len(raw)]) + raw
+
+        head = (p["rate_hz"], p["host_timeout_ms"], p["sensors"], p["commands"])
+        payload = struct.pack("<HHBB", *head) + text(p["name"]) + text(p["firmware"])
+        payload += bytes([len(p["dofs"])])
+        for d in p["dofs"]:
+            limits = (d["torque_limit_nm"], d["position_min_rad"], d["position_max_rad"])
+            payload += text(d["name"])
+            payload += struct.pack("<fffI", *limits, d["encoder_counts_per_rev"])
+        with self._lock:
+            seq = self.seq
+            self.seq = (self.seq + 1) & 0xFFFF
+        t_us = int(time.monotonic() * 1e6)
+        body = struct.pack("<BBHQ", PROTOCOL_VERSION, MsgType.HELLO, seq, t_us) + payload
+        body += struct.pack("<I", zlib.crc32(body))
+        return cobs_encode(body) + b"\x00"
 
     def hangup(self) -> None:
         """The board disappears: its thread stops and the master side closes."""
@@ -296,7 +328,7 @@ def test_open_reads_hello_and_configures_the_device(open_device):
     assert info.encoder_counts_per_rev == 40_000
     assert info.sensors == ("position", "velocity", "torque")
     assert info.command_kind == "torque"
-    assert dev.firmware == "fake 0.1"
+    assert dev.firmware == "fake-0.1"
     assert dev.connected
     # the device took the host timeout and streams; the read-back says so
     assert board.config[ConfigKey.HOST_TIMEOUT_S] == pytest.approx(0.1, rel=1e-6)
@@ -348,6 +380,61 @@ def test_no_hello_is_a_clear_error_within_the_open_timeout(make_board):
     board.answer_hello = True
     with SerialDevice(SerialConfig(board.port)) as again:
         assert again.connected
+
+
+FREE_TEXT = "John Smith, born 1980-01-01, john.smith@example.com"
+
+
+@pytest.mark.parametrize(
+    ("board_kwargs", "why"),
+    [
+        (
+            {"hello_name": FREE_TEXT},
+            "HELLO name is not a model identifier (1-32 of A-Z a-z 0-9 . _ -)",
+        ),
+        ({"hello_firmware": FREE_TEXT}, "HELLO firmware string is not a version"),
+        ({"dofs": ({**ELBOW, "name": FREE_TEXT},)}, "HELLO name of DOF 0 is not an identifier"),
+    ],
+    ids=["name", "firmware", "dof-name"],
+)
+def test_a_free_text_hello_is_refused_and_its_text_never_repeated(make_board, board_kwargs, why):
+    """A board whose HELLO carries free text (here a person's name, birth date and e-mail) is
+    not an asneeded device: open() fails within its timeout, and no message repeats the text."""
+    board = make_board(**board_kwargs)
+    dev = SerialDevice(SerialConfig(board.port, open_timeout_s=0.6))
+    with pytest.raises(SerialDeviceError) as err:
+        dev.open()
+    assert not dev.is_open
+    stats = dev.link_stats()
+    assert stats["malformed_frames"] >= 1
+    assert why in stats["last_protocol_error"]
+    for text in (str(err.value), stats["last_protocol_error"]):
+        assert "John" not in text and "example.com" not in text and "1980" not in text
+
+
+def test_a_free_text_hello_stores_nothing_through_the_command_line(make_board, tmp_path):
+    """``session run --device serial:PORT`` against such a board: refused (one line, non-zero
+    exit, the text not repeated), no session in the store, and the text in none of its files."""
+    from asneeded.store import Store
+    from clitools import run_cli
+
+    board = make_board(hello_name=FREE_TEXT)
+    store = tmp_path / "store" / "s.db"
+    store.parent.mkdir()
+    env = os.environ | {"ASNEEDED_STORE": str(store), "COLUMNS": "200"}
+    proc = run_cli(
+        "session", "run", "--patient-preset", "isci-moderate", "--device", f"serial:{board.port}",
+        "--minutes", "1", "--no-ticks", env=env, cwd=tmp_path,
+    )  # fmt: skip
+    assert proc.returncode != 0
+    assert "Traceback" not in proc.stderr
+    for text in ("John", "example.com", "1980"):
+        assert text not in proc.stdout + proc.stderr
+    kept = b"".join(f.read_bytes() for f in tmp_path.rglob("*") if f.is_file())
+    assert b"John" not in kept and b"example.com" not in kept
+    if store.exists():
+        with Store(store) as db:
+            assert db.list_sessions() == [] and db.list_patients() == []
 
 
 def test_a_missing_port_is_a_clear_error():

@@ -25,6 +25,7 @@ PyPI package ships as a source distribution that needs a C compiler to install.
 
 from __future__ import annotations
 
+import re
 import struct
 import zlib
 from collections.abc import Callable
@@ -33,7 +34,9 @@ from enum import IntEnum
 from typing import Any
 
 __all__ = [
+    "FIRMWARE_RULE",
     "MAX_FRAME_BYTES",
+    "MODEL_ID_RULE",
     "PROTOCOL_VERSION",
     "AckStatus",
     "ConfigKey",
@@ -46,6 +49,8 @@ __all__ = [
     "cobs_encode",
     "decode",
     "encode",
+    "is_firmware_version",
+    "is_model_identifier",
 ]
 
 PROTOCOL_VERSION = 1
@@ -54,6 +59,42 @@ CRC = struct.Struct("<I")
 #: Largest frame body (header + payload + CRC) a receiver must accept, bytes.
 MAX_FRAME_BYTES = 1024
 MAX_DOFS = 16
+
+# HELLO's strings reach the session's manifest: they are identifiers, never free text (a name,
+# a birth date or an e-mail address typed into a board's configuration must not be stored).
+#: The device and DOF names of HELLO: a model identifier.
+MODEL_ID_RULE = "1-32 of A-Z a-z 0-9 . _ -"
+#: HELLO's firmware string: a version.
+FIRMWARE_RULE = "1-32 of A-Z a-z 0-9 . _ + -"
+_MODEL_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,31}", re.ASCII)
+_FIRMWARE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,31}", re.ASCII)
+
+
+def is_model_identifier(text: object) -> bool:
+    """True for a device or DOF name HELLO may carry: 1-32 characters of A-Z a-z 0-9 . _ -,
+    starting with a letter or a digit (e.g. "mahi-exo-ii", "elbow", "wrist-fe")."""
+    return isinstance(text, str) and _MODEL_ID.fullmatch(text) is not None
+
+
+def is_firmware_version(text: object) -> bool:
+    """True for a firmware string HELLO may carry: 1-32 characters of A-Z a-z 0-9 . _ + -,
+    starting with a letter or a digit (e.g. "1.4.2", "fw-2.0.1+teensy41")."""
+    return isinstance(text, str) and _FIRMWARE.fullmatch(text) is not None
+
+
+def _check_hello_text(name: object, firmware: object, dofs: list[object]) -> None:
+    """HELLO's strings follow their rules; the error never repeats the offending text."""
+    if not is_model_identifier(name):
+        raise ProtocolError(f"the device's HELLO name is not a model identifier ({MODEL_ID_RULE})")
+    if not is_firmware_version(firmware):
+        raise ProtocolError(
+            f"the device's HELLO firmware string is not a version ({FIRMWARE_RULE})"
+        )
+    for k, dof in enumerate(dofs):
+        if not is_model_identifier(dof):
+            raise ProtocolError(
+                f"the device's HELLO name of DOF {k} is not an identifier ({MODEL_ID_RULE})"
+            )
 
 
 class ProtocolError(ValueError):
@@ -268,10 +309,11 @@ def _rows(rows: list, width: int, what: str) -> bytes:
 def _enc_hello(p: dict) -> bytes:
     out = bytearray(struct.pack("<HHBB", p["rate_hz"], p["host_timeout_ms"], p["sensors"],
                                 p["commands"]))  # fmt: skip
-    out += _text(p["name"]) + _text(p["firmware"])
     dofs = p["dofs"]
     if not 1 <= len(dofs) <= MAX_DOFS:
         raise ProtocolError(f"HELLO: 1 to {MAX_DOFS} DOFs, got {len(dofs)}")
+    _check_hello_text(p["name"], p["firmware"], [d["name"] for d in dofs])
+    out += _text(p["name"]) + _text(p["firmware"])
     out += _U8.pack(len(dofs))
     for d in dofs:
         out += _text(d["name"])
@@ -292,6 +334,7 @@ def _dec_hello(c: _Cursor) -> dict:
         lim, lo, hi, counts = c.take("<fffI")
         dofs.append({"name": dof, "torque_limit_nm": lim, "position_min_rad": lo,
                      "position_max_rad": hi, "encoder_counts_per_rev": counts})  # fmt: skip
+    _check_hello_text(name, firmware, [d["name"] for d in dofs])
     return {"rate_hz": rate, "host_timeout_ms": timeout, "sensors": sensors,
             "commands": commands, "name": name, "firmware": firmware, "dofs": dofs}  # fmt: skip
 
