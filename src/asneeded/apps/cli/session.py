@@ -19,6 +19,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from asneeded._validation import ParameterError
+from asneeded.apps.cli.paths import output_folder
 from asneeded.models.joint_presets import preset_names
 from asneeded.session.errors import SessionAbortedError
 from asneeded.session.protocols import DOFS, MAX_SESSION_MINUTES, ProtocolParams
@@ -270,6 +271,11 @@ def run(
             "the fsr controller runs on --device elbow-exo, and the elbow exoskeleton only with "
             "--controller fsr (aan and st are the MAHI Exo-II's)"
         )
+    # where it will write, checked before any work (a bad folder is a one-line error)
+    if out is not None:
+        out = output_folder(out, "--out")
+    if report is not None:
+        report = output_folder(report, "--report")
     exo_given = {"rom": rom, "speed": speed, "trials": trials, "emg": emg, "aan": aan,
                  "dwell": dwell, "out": out}  # fmt: skip
     mahi_given = {
