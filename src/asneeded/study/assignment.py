@@ -15,16 +15,23 @@ absolute difference for two groups, the range max - min for more), summed over l
 
 Random element. The paper does not give it; the default ``p_best = 0.8`` assigns the participant to
 the unique minimizing group with probability 0.8 and otherwise to one of the other groups at random.
-Ties between minimizing groups are broken uniformly at random. ``p_best = 1`` is deterministic
-whenever there are no ties.
+Ties between minimizing groups go to the one with the fewest participants so far (Pocock & Simon's
+secondary criterion, total group size), and only a tie in size too is broken uniformly at random.
+Without it a participant whose levels nobody shares yet always meets a tie, and a small study
+(three participants of distinct levels) could put everyone in one group. ``p_best = 1`` is
+deterministic whenever there are no ties.
 
-Participants are pseudonymous codes: a column named like ``name`` is refused.
+Privacy. Participants are pseudonymous codes (the store's rule: ``sub-`` and 1 to 16 letters or
+digits, checked by :func:`check_codes`); a table with a column that looks like a personal
+identifier (:data:`IDENTIFIER_COLUMNS`) is refused, and no message repeats a refused value (it may
+be personal data): they name the column and the row.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
+import re
 from collections.abc import Iterator, Mapping, Sequence
 
 import numpy as np
@@ -32,6 +39,8 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from asneeded._validation import ParameterError
+from asneeded.store.codes import CODE_RULE, is_valid_code
+from asneeded.store.payloads import IDENTIFIER_KEYS
 
 FRULLO_FIXED_START: Mapping[int, str] = {0: "ST", 1: "ST", 2: "ST", 3: "ST"}
 """The paper's fixed start: the first four participants (arrival positions 0-3) to ST."""
@@ -44,18 +53,104 @@ ENUMERATION_LIMIT = 2_000_000
 
 _CHUNK = 65_536
 
+IDENTIFIER_COLUMNS: frozenset[str] = IDENTIFIER_KEYS | frozenset(
+    {
+        "initials",
+        "mail",
+        "mobile",
+        "telephone",
+        "tel",
+        "street",
+        "city",
+        "zip",
+        "zipcode",
+        "postcode",
+        "postalcode",
+        "birthday",
+        "birthplace",
+        "ssn",
+        "socialsecurity",
+        "socialsecuritynumber",
+        "nhs",
+        "nhsnumber",
+        "insurance",
+        "insurancenumber",
+        "passport",
+        "medicalrecord",
+        "medicalrecordnumber",
+        "patientid",
+        "ip",
+        "ipaddress",
+    }
+)
+"""Column names refused in a participants table: the store's identifier keys
+(:data:`asneeded.store.payloads.IDENTIFIER_KEYS`: name, birth date, address, phone, e-mail, MRN,
+SSN, ...) and a few more, compared like the store compares them (lower case, every character that
+is not a letter or digit removed, so ``Date of Birth``, ``e-mail`` and ``First_Name`` match). A
+name is also refused when it *contains* one of :data:`IDENTIFIER_STEMS` (``patient_name``,
+``contact_email``)."""
+
+IDENTIFIER_STEMS: tuple[str, ...] = ("name", "email", "phone", "birth", "address", "initials")
+"""Parts of a column name that make it identifier-like wherever they occur."""
+
+_SQUASH = re.compile(r"[^a-z0-9]")
+
 
 # --------------------------------------------------------------------------------------- checks
+def identifier_columns(columns: Sequence[object]) -> list[str]:
+    """The column names that look like personal identifiers (see :data:`IDENTIFIER_COLUMNS`)."""
+    found = []
+    for column in columns:
+        squashed = _SQUASH.sub("", str(column).lower())
+        if squashed in IDENTIFIER_COLUMNS or any(stem in squashed for stem in IDENTIFIER_STEMS):
+            found.append(str(column))
+    return found
+
+
+def _row(i: int) -> str:
+    return f"row {i + 1} (line {i + 2} of a CSV with a header)"
+
+
+def check_codes(codes: Sequence[object], column: str = "code") -> list[str]:
+    """Return ``codes`` (one per participant, in row order) when every one is a pseudonymous
+    code of the store's form (``sub-`` and 1 to 16 letters or digits) and none repeats.
+
+    Raises ParameterError naming the column and the first offending row (and for a repeat, the
+    row it repeats), never the value: a refused code may be a name or an e-mail address.
+    """
+    seen: dict[str, int] = {}
+    out = []
+    for i, code in enumerate(codes):
+        if not is_valid_code(code):
+            missing = code is None or (isinstance(code, float) and math.isnan(code))
+            raise ParameterError(
+                f"column {column!r}, {_row(i)}: "
+                + ("the code is missing" if missing else "not a pseudonymous code")
+                + f"; participants are named only by codes: {CODE_RULE} (no name, initials, "
+                "e-mail address or record number)"
+            )
+        assert isinstance(code, str)
+        if code in seen:
+            raise ParameterError(
+                f"column {column!r}, {_row(i)}: the code of row {seen[code] + 1} again; "
+                "every participant needs a code of their own"
+            )
+        seen[code] = i
+        out.append(code)
+    return out
+
+
 def _check_participants(participants: pd.DataFrame, factors: Sequence[str]) -> list[str]:
     if not isinstance(participants, pd.DataFrame):
         raise ParameterError(
             f"participants must be a pandas DataFrame, got {type(participants).__name__}"
         )
-    named = [c for c in participants.columns if "name" in str(c).lower()]
+    named = identifier_columns(list(participants.columns))
     if named:
         raise ParameterError(
-            f"participants has column(s) {named} that look like names; use pseudonymous codes "
-            "and drop identifying columns"
+            f"participants has column(s) {named} that look like personal identifiers (names, "
+            "birth dates, addresses, phone numbers, e-mail or record numbers); use pseudonymous "
+            "codes and drop identifying columns"
         )
     if len(participants) == 0:
         raise ParameterError("participants is empty: give at least one participant")
@@ -198,8 +293,8 @@ def minimize_assign(
     ``fixed_start`` maps arrival positions (0-based rows) to a group that is imposed (e.g.
     ``FRULLO_FIXED_START``); those participants still count in later imbalances. Every other
     participant goes to the group minimizing the imbalance after adding them (see the module
-    notes) with probability ``p_best`` (in [1/len(groups), 1]). Returns the group of every
-    participant, indexed like ``participants``.
+    notes) with probability ``p_best`` (in [1/len(groups), 1]); a tie goes to the smallest group
+    (then at random). Returns the group of every participant, indexed like ``participants``.
     """
     factors = _check_participants(participants, factors)
     groups = _check_groups(groups)
@@ -218,6 +313,7 @@ def minimize_assign(
     indicator = _one_hot(_levels(participants, factors, bins))  # n x levels
     counts = np.zeros((indicator.shape[1], k))  # levels x groups
     chosen = np.empty(n, dtype=np.int64)
+    sizes = np.zeros(k, dtype=np.int64)  # participants per group so far
     for i in range(n):
         if i in fixed:
             g = groups.index(fixed[i])
@@ -229,13 +325,15 @@ def minimize_assign(
                 scores[c] = np.sum(trial.max(axis=1) - trial.min(axis=1))
             best = np.flatnonzero(np.isclose(scores, scores.min()))
             others = np.setdiff1d(np.arange(k), best)
-            if best.size > 1 or others.size == 0:
-                g = int(rng.choice(best))
+            if best.size > 1 or others.size == 0:  # a tie: the smallest group, then at random
+                smallest = best[sizes[best] == sizes[best].min()]
+                g = int(rng.choice(smallest))
             elif rng.random() < p_best:
                 g = int(best[0])
             else:
                 g = int(rng.choice(others))
         chosen[i] = g
+        sizes[g] += 1
         counts[:, g] += indicator[i]
     return pd.Series(
         [groups[g] for g in chosen], index=participants.index, name="group", dtype=object
