@@ -237,6 +237,33 @@ def stability(params: EmkenControllerParams) -> StabilityReport:
     )
 
 
+def _require_in_float_range(
+    g_h: NDArray[np.float64], k: NDArray[np.float64], lambda_r: NDArray[np.float64]
+) -> None:
+    """The quantities eq. 10-13 are made of must be finite doubles: ĝ_H = g_H/K and λ_R K².
+
+    A K so small (or g_H, λ_R so large) that one of them overflows has no gains to compute: the
+    arithmetic would give inf and NaN, not the limit. The check is the only place that lets the
+    overflow happen (silently, to detect it)."""
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        g_hat = g_h / k
+        w = lambda_r * k**2
+    require(
+        "g_H / K",
+        g_hat,
+        np.isfinite,
+        "a finite number",
+        "the normalized learning gain ĝ_H of eq. 10 overflows (K too small for g_H)",
+    )
+    require(
+        "lambda_r * K^2",
+        w,
+        np.isfinite,
+        "a finite number",
+        "the robot force's weight overflows (λ_R or K too large): eq. 10 has no gains for it",
+    )
+
+
 @dataclass(frozen=True, init=False, eq=False)
 class EmkenControllerParams:
     """Validated gains of the trial-level robot controller (each field: one value per learner).
@@ -285,6 +312,7 @@ class EmkenControllerParams:
             "> 0",
             "with no cost on force the optimal robot does all the work (eq. 1, 8)",
         )
+        _require_in_float_range(g_h, k, lambda_r)
         f_opt, g_opt, c_opt = optimal_gains(f_h, g_h, k, lambda_r)
         if fixed:
             mode = GainMode.FIXED

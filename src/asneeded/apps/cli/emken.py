@@ -11,8 +11,17 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
+from rich.text import Text
 
 from asneeded.analysis.identification import identify_learner, read_step_csv
+from asneeded.apps.cli.options import seed_option
+from asneeded.apps.cli.paths import (
+    PLOT_SUFFIXES,
+    input_file,
+    output_file,
+    output_folder,
+    plot_file,
+)
 from asneeded.apps.emken_report import write_experiment, write_scenario
 from asneeded.control.emken import EmkenControllerParams
 from asneeded.study.emken_experiment import ExperimentConfig, VirtualWalker, run_experiment
@@ -41,6 +50,11 @@ _SCENARIO_HELP = "Which simulation: " + "; ".join(
     f"{', weakness' if sc.weak else ''})"
     for name, sc in SCENARIOS.items()
 )
+
+MAX_STEPS = 1_000_000
+"""Most steps ``emken simulate`` runs: each of its six per-step series is 8 MB then."""
+
+_PLOT_HELP = "Write the paper's figure; the suffix picks the format: " + ", ".join(PLOT_SUFFIXES)
 
 
 def _progress() -> Progress:
@@ -99,17 +113,21 @@ def simulate(
     s_max: float | None = typer.Option(None, "--s-max", help="Full strength S_max, N (default 1)."),
     f_r: float | None = typer.Option(None, "--f-r", help="Hand-set robot forgetting factor f_R."),
     g_r: float | None = typer.Option(None, "--g-r", help="Hand-set robot error gain g_R."),
-    steps: int | None = typer.Option(None, help="Number of steps (default 400)."),
+    steps: int | None = typer.Option(
+        None, min=1, max=MAX_STEPS, help=f"Number of steps, 1 to {MAX_STEPS} (default 400)."
+    ),
     csv: Path | None = typer.Option(
         None,
         help="Write one row per step: step,impairment,robot_force,muscle_force,strength,error.",
     ),
-    plot: Path | None = typer.Option(None, help="Write a PNG like the paper's figure."),
+    plot: Path | None = typer.Option(None, help=_PLOT_HELP),
     allow_unstable: bool = typer.Option(
         False, "--allow-unstable", help="Simulate gains that fail Observation 1 or 2 anyway."
     ),
 ) -> None:
     """Run one of the paper's simulations (Fig. 1-4) and write its CSV and figure."""
+    csv = None if csv is None else output_file(csv, "--csv")
+    plot = None if plot is None else plot_file(plot, "--plot")
     cfg = EmkenScenarioConfig.with_overrides(
         impairment=impairment,
         g_h=g_h,
@@ -127,14 +145,16 @@ def simulate(
     )
     result = run_scenario(scenario.value, cfg)
     for note in result.notes:
-        console.print(f"[yellow]note:[/] {note}")
+        console.print(Text.assemble(("note:", "yellow"), f" {note}"))
     if result.controller is not None and not result.controller.assist_as_needed:
         console.print(
-            "[bold yellow]not assist-as-needed:[/] " + result.controller.describe(), highlight=False
+            Text.assemble(
+                ("not assist-as-needed:", "bold yellow"), " ", result.controller.describe()
+            )
         )
     console.print(_summary_table(result))
     for path in write_scenario(result, csv=csv, plot=plot):
-        console.print(f"wrote {path}")
+        console.print(f"wrote {path}", markup=False, highlight=False)
 
 
 @app.command("scenarios")
@@ -151,14 +171,24 @@ def identify(
     csv: Path = typer.Argument(..., help="CSV with the columns step,field_force,step_height."),
     lambda_r: float = typer.Option(0.01, "--lambda-r", help="Force weight λ_R for eq. 10."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
+    allow_unstable: bool = typer.Option(
+        False,
+        "--allow-unstable",
+        help="Print gains that fail Observation 1 or 2 anyway (with a warning).",
+    ),
 ) -> None:
     """Fit the learner of eq. 2 to catch-trial data (sect. VI) and derive the robot gains (eq. 10).
 
     Field force in N; step height in any length unit (K comes out in N per that unit, x_d in it).
+    Gains that fail Observation 1 or 2 are refused as by ``emken simulate`` (exit 2) unless
+    ``--allow-unstable``.
     """
-    step, force, height = read_step_csv(csv)
+    step, force, height = read_step_csv(input_file(csv, "CSV"))
     fit = identify_learner(force, height, step=step)
-    gains = EmkenControllerParams.optimal(fit.f_h, fit.g_h, fit.k, lambda_r, allow_unstable=True)
+    # the check of `emken simulate`: refused unless the user insists
+    gains = EmkenControllerParams.optimal(
+        fit.f_h, fit.g_h, fit.k, lambda_r, allow_unstable=allow_unstable
+    )
     values = {
         "f_H": fit.f_h,
         "g_H": fit.g_h,
@@ -178,8 +208,11 @@ def identify(
     console.print(table)
     if not gains.assist_as_needed:
         console.print(
-            "[bold yellow]warning:[/] the derived gains are not assist-as-needed: "
-            + gains.describe()
+            Text.assemble(
+                ("warning:", "bold yellow"),
+                " the derived gains are not assist-as-needed: ",
+                gains.describe(),
+            )
         )
 
 
@@ -203,24 +236,26 @@ def _run_experiment(out: Path, seed: int, noise: float, lambda_r: float) -> None
             f"{row['relative_error']:+.2%}",
         )
     console.print(table)
-    console.print(f"robot gains (eq. 10, λ_R = {lambda_r:g}): " + result.gains.describe())
+    console.print(
+        f"robot gains (eq. 10, λ_R = {lambda_r:g}): " + result.gains.describe(), markup=False
+    )
     eff = Table("effect", "cm / N", title="second experiment")
     for key, value in result.effects.items():
         eff.add_row(key, f"{value:.3f}")
     console.print(eff)
     for path in write_experiment(result, out):
-        console.print(f"wrote {path}")
+        console.print(f"wrote {path}", markup=False, highlight=False)
 
 
 @app.command("experiment")
 def experiment(
     out: Path = typer.Option(Path("emken-experiment"), help="Folder for CSVs and figures."),
-    seed: int = typer.Option(0, help="Random seed of catch trials and noise."),
+    seed: int = seed_option("Random seed of catch trials and noise."),
     noise: float = typer.Option(0.1, help="Measurement noise of step height, SD in cm."),
     lambda_r: float = typer.Option(0.01, "--lambda-r", help="Force weight λ_R (cm²/N²)."),
 ) -> None:
     """Both experiments of sect. VI on a virtual walker: identify, then assist as needed."""
-    _run_experiment(out, seed, noise, lambda_r)
+    _run_experiment(output_folder(out, "--out"), seed, noise, lambda_r)
 
 
 @app.command("demo")
@@ -228,6 +263,7 @@ def demo(
     out: Path = typer.Option(Path("asneeded-demo"), help="Folder for every CSV and figure."),
 ) -> None:
     """The whole Emken demonstration: the five scenarios and the validation experiment."""
+    out = output_folder(out, "--out")
     with _progress() as progress:
         task = progress.add_task("paper scenarios", total=len(SCENARIOS))
         results = []
@@ -240,6 +276,8 @@ def demo(
         console.print(_summary_table(result))
     _run_experiment(out / "experiment", seed=0, noise=0.1, lambda_r=0.01)
     console.print(
-        f"[bold green]done:[/] scenario CSVs and PNGs in {out}/, experiment in "
-        f"{out / 'experiment'}/"
+        Text.assemble(
+            ("done:", "bold green"),
+            f" scenario CSVs and PNGs in {out}/, experiment in {out / 'experiment'}/",
+        )
     )

@@ -14,6 +14,7 @@ traceback after minutes of simulation:
   through a temporary file beside it) its folder must be writable even when the file exists.
 - :func:`plot_file` (``--plot``): :func:`output_file` restricted to :data:`PLOT_SUFFIXES`, the
   image formats matplotlib writes without extra software.
+- :func:`input_file` (a CSV to read): an existing file, not a folder, that can be opened.
 
 "Can be written in" is tested, not guessed from permission bits (which say nothing for root or a
 read-only file system): a temporary empty file is created in the folder and removed at once.
@@ -33,7 +34,7 @@ from pathlib import Path
 
 from asneeded._validation import ParameterError
 
-__all__ = ["PLOT_SUFFIXES", "output_file", "output_folder", "plot_file"]
+__all__ = ["PLOT_SUFFIXES", "input_file", "output_file", "output_folder", "plot_file"]
 
 
 def _plot_suffixes() -> tuple[str, ...]:
@@ -199,6 +200,27 @@ def output_file(
         os.close(fd)
     else:
         _check_writable_folder(option, p, _nearest_existing(option, folder))
+    return p
+
+
+def input_file(path: str | Path, option: str) -> Path:
+    """Check a file a command will read: it exists, is not a folder and can be opened for
+    reading. Raises ParameterError naming ``option`` (an argument's name, e.g. ``"CSV"``)."""
+    p = _as_path(path, option)
+    _check_lengths(option, p)
+    kind = _kind(option, p)
+    if kind == "missing":
+        raise _refuse(option, p, "no such file")
+    if kind == "broken-link":
+        raise _refuse(option, p, "is a broken symbolic link; give a file")
+    if kind == "dir":
+        raise _refuse(option, p, "is a folder; give a file")
+    try:
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK)
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise _refuse(option, p, f"cannot be read: {reason}") from None
+    os.close(fd)
     return p
 
 
