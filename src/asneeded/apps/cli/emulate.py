@@ -26,6 +26,8 @@ from typing import Any
 import typer
 
 from asneeded._validation import ParameterError
+from asneeded.apps.cli.options import seed_option
+from asneeded.apps.cli.paths import output_file
 from asneeded.devices.emulator import INJECTIONS, Emulator, EmulatorConfig, Injection
 from asneeded.devices.sim import MAHI_DOFS
 from asneeded.models.joint_presets import preset_names
@@ -109,7 +111,7 @@ def emulate(
     patient_preset: str = typer.Option(
         "isci-moderate", "--patient-preset", help=f"Virtual patient: {', '.join(preset_names())}."
     ),
-    seed: int = typer.Option(0, "--seed", help="Seed of the virtual patient and the injections."),
+    seed: int = seed_option("Seed of the virtual patient and the injections."),
     rate_hz: float = typer.Option(1000.0, "--rate-hz", help="Tick and sample rate, 1 to 10000 Hz."),
     host_timeout_s: float = typer.Option(
         0.1, "--host-timeout-s", help="Watchdog: host silence before safe torque, 0.005 to 10 s."
@@ -138,12 +140,16 @@ def emulate(
         None,
         "--patient-state",
         help="JSON file of the virtual patient's state: continued from when it exists, "
-        "written at exit.",
+        "written at exit (its folder must exist and be writable).",
     ),
 ) -> None:
     """Emulate a MAHI Exo-II joint with a virtual patient on a pseudo-terminal (prints its port)."""
     if duration_s is not None and not (math.isfinite(duration_s) and duration_s >= 0):
         raise ParameterError(f"--duration-s must be a number of seconds >= 0, got {duration_s}")
+    if patient_state is not None:  # written at exit: refused now, not after the run
+        patient_state = str(
+            output_file(patient_state, "--patient-state", replace=True, create_folders=False)
+        )
     cfg = EmulatorConfig(
         dof=dof,
         patient_preset=patient_preset,
