@@ -7,6 +7,8 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
+from asneeded.apps.cli.options import id_argument
+from asneeded.apps.cli.paths import output_folder
 from asneeded.apps.cli.session import _STORE_HELP, _TICKS_HELP, open_store
 
 report_app = typer.Typer(
@@ -18,7 +20,7 @@ console = Console()
 
 @report_app.command("session")
 def session(
-    session_id: int = typer.Argument(..., help="Session id (see `asneeded sessions list`)."),
+    session_id: int = id_argument("Session id (see `asneeded sessions list`)."),
     out: Path | None = typer.Option(None, help="Folder (default: report-session-ID)."),
     store: str | None = typer.Option(None, help=_STORE_HELP),
     ticks_dir: str | None = typer.Option(None, help=_TICKS_HELP),
@@ -26,9 +28,10 @@ def session(
     """One session: per DOF summary, K_D and T_end over its movements, movement quality."""
     from asneeded.apps.report import session_report
 
+    folder = output_folder(out or Path(f"report-session-{session_id}"), "--out")
     with open_store(store, ticks_dir, create=False) as db:
-        page = session_report(db, session_id, out or Path(f"report-session-{session_id}"))
-    console.print(f"report: {page}")
+        page = session_report(db, session_id, folder)
+    console.print(f"report: {page}", markup=False, highlight=False)
 
 
 @report_app.command("patient")
@@ -40,10 +43,13 @@ def patient(
 ) -> None:
     """One patient's programme: Figs. 5, 6 and 9 with the tables behind them."""
     from asneeded.apps.report import patient_report
+    from asneeded.store.codes import validate_code
 
+    code = validate_code(code)  # before it names the default folder
+    folder = output_folder(out or Path(f"report-{code}"), "--out")
     with open_store(store, ticks_dir, create=False) as db:
-        page = patient_report(db, code, out or Path(f"report-{code}"))
-    console.print(f"report: {page}")
+        page = patient_report(db, code, folder)
+    console.print(f"report: {page}", markup=False, highlight=False)
 
 
 @report_app.command("study")
@@ -55,6 +61,7 @@ def study(
     """Every patient, grouped by controller (AAN, ST): Figs. 5, 6 and 9, trends, tables."""
     from asneeded.apps.report import study_report
 
+    folder = output_folder(out, "--out")
     with open_store(store, ticks_dir, create=False) as db:
-        page = study_report(db, out)
-    console.print(f"report: {page}")
+        page = study_report(db, folder)
+    console.print(f"report: {page}", markup=False, highlight=False)
