@@ -250,3 +250,40 @@ def test_balance_percentile_refusals() -> None:
         balance_percentile(["AAN", "ST", "ST", "AAN"], X4, ["x"], n_samples=0)
     with pytest.raises(ParameterError, match="not in groups"):
         imbalance(["AAN", "X", "ST", "AAN"], X4, ["x"], groups=("AAN", "ST"))
+
+
+# ------------------------------------------------------------------- ties, codes, identifiers
+def test_ties_go_to_the_smallest_group() -> None:
+    # every participant has levels nobody shares yet: each meets a tie; the smaller group wins it
+    df = pd.DataFrame({"a": [0, 1, 2, 3, 4, 5]}, index=[f"D{i}" for i in range(6)])
+    for seed in range(20):
+        out = minimize_assign(df, ["a"], p_best=1.0, seed=seed)
+        assert sorted(out.value_counts().tolist()) == [3, 3]
+    first = {minimize_assign(df, ["a"], p_best=1.0, seed=s).iloc[0] for s in range(40)}
+    assert first == {"AAN", "ST"}  # a tie in size too is still broken at random
+
+
+def test_check_codes() -> None:
+    from asneeded.study.assignment import check_codes
+
+    assert check_codes(["sub-0001", "sub-A2"]) == ["sub-0001", "sub-A2"]
+    for bad, what in (
+        (["sub-0001", "Jane Doe"], "not a pseudonymous code"),
+        (["sub-0001", None], "missing"),
+        (["sub-0001", float("nan")], "missing"),
+        (["sub-0001", 7], "not a pseudonymous code"),
+        (["sub-0001", "sub-0001"], "row 1 again"),
+    ):
+        with pytest.raises(ParameterError, match=what) as err:
+            check_codes(bad)
+        assert "row 2" in str(err.value) and "Jane" not in str(err.value)
+
+
+def test_identifier_columns() -> None:
+    from asneeded.study.assignment import identifier_columns
+
+    refused = ["name", "E-mail", "Date of Birth", "dob", "patient_name", "Phone Number", "MRN"]
+    kept = ["code", "age", "arat", "sex", "site", "group"]
+    assert identifier_columns(refused + kept) == refused
+    with pytest.raises(ParameterError, match="personal identifiers"):
+        minimize_assign(HAND.assign(email=["x"] * 8), ["a", "b"])
