@@ -102,8 +102,9 @@ Fault injection (:meth:`Emulator.inject`, :meth:`Emulator.clear`; scheduled with
 
 An injection starts at a time of the device clock (``@SECONDS``), a time after a movement begins
 (``@mN+SECONDS``: the host's N-th TRIAL begin), or when a movement ends (``@endN``: between
-movement N and the next), and lasts until cleared or for a given time (``/SECONDS``), so a fault
-campaign can hit calibration, evaluation, training and the gaps between movements exactly.
+movement N and the next), and lasts until cleared or for a given time (``/SECONDS`` of wall
+time, in lock step too: a link glitch lasts as long on the wall clock however the host paces),
+so a fault campaign can hit calibration, evaluation, training and the gaps between movements.
 
 Every random draw (which frame to drop, corrupt or duplicate, which byte) comes from one numpy
 Generator seeded with the configuration's seed, so a lockstep run is reproducible. The counters
@@ -149,6 +150,8 @@ from asneeded.devices.protocol import (
     MsgType,
     ProtocolError,
     encode,
+    is_firmware_version,
+    is_model_identifier,
 )
 from asneeded.devices.sim import SimDevice, mahi_info
 from asneeded.models.joint_patient import (
@@ -275,7 +278,7 @@ class Injection:
     ``when`` (:data:`WHENS`): at ``at_s`` seconds of the device clock (0: from the start), or
     ``at_s`` after movement ``movement`` begins (the host's TRIAL begin, counted from 1), or when
     movement ``movement`` ends ("after": between movements). ``for_s``: cleared after this many
-    seconds of device clock (None: until cleared; a disconnect or crash cannot be cleared).
+    seconds of wall time (None: until cleared; a disconnect or crash cannot be cleared).
     """
 
     kind: str
@@ -362,7 +365,8 @@ class EmulatorConfig:
         pace: "realtime" (the clock) or "lockstep" (one tick per command frame).
         hello_delay_s: how long the board "boots" before HELLO, after start and after each open
             of the port, 0 to 10 s.
-        name, firmware: HELLO's strings (at most 255 UTF-8 bytes each).
+        name, firmware: HELLO's strings (a model identifier and a version, as the protocol
+            requires: 1-32 characters, no free text).
         device_checks: the firmware's own sensor and bad-frame checks (FAULT SENSOR,
             ENCODER_JUMP, BAD_FRAMES).
         injections: scheduled fault injections (:class:`Injection`, or their text form).
@@ -404,10 +408,10 @@ class EmulatorConfig:
         delay = _number("hello_delay_s", self.hello_delay_s)
         if not 0.0 <= delay <= MAX_HELLO_DELAY_S:
             raise ParameterError(f"hello_delay_s must be from 0 to 10 s, got {delay:g}")
-        for what in ("name", "firmware"):
-            text = getattr(self, what)
-            if not isinstance(text, str) or not text or len(text.encode("utf-8")) > 255:
-                raise ParameterError(f"{what} must be a text of 1 to 255 UTF-8 bytes")
+        if not is_model_identifier(self.name):
+            raise ParameterError("name must be a model identifier (1-32 of A-Z a-z 0-9 . _ -)")
+        if not is_firmware_version(self.firmware):
+            raise ParameterError("firmware must be a version (1-32 of A-Z a-z 0-9 . _ + -)")
         if not isinstance(self.device_checks, bool):
             raise ParameterError(f"device_checks must be True or False, got {self.device_checks!r}")
         injections = self.injections
@@ -506,7 +510,7 @@ class Emulator:
             ((i.at_s, i) for i in timed), key=lambda x: x[0]
         )
         self._by_movement = [i for i in config.injections if i.when != "time"]
-        self._clears: list[tuple[float, str]] = []  # (device time, kind) of timed clears
+        self._clears: list[tuple[float, str]] = []  # (perf_counter, kind) of timed clears
         self._movements_begun = self._movements_ended = 0
         # clocks
         self._t_open = 0.0
@@ -742,7 +746,7 @@ class Emulator:
                 os.kill(os.getpid(), signal.SIGKILL)  # a board losing power: nothing after this
             return
         if for_s is not None:
-            self._clears.append((self.clock_s() + for_s, kind))
+            self._clears.append((time.perf_counter() + for_s, kind))  # wall time, both paces
             self._clears.sort()
         if kind == "jump":
             assert value is not None
@@ -755,12 +759,16 @@ class Emulator:
         self._active[kind] = value
 
     def _apply_schedule(self, t_s: float) -> None:
-        while self._clears and self._clears[0][0] <= t_s + 1e-9:
-            _, kind = self._clears.pop(0)
-            self._clear_locked(kind)
+        self._apply_clears(time.perf_counter())
         while self._schedule and self._schedule[0][0] <= t_s + 1e-9:
             _, item = self._schedule.pop(0)
             self._activate(item.kind, item.value, item.for_s)
+
+    def _apply_clears(self, now: float) -> None:
+        """End the injections whose time is up (``now`` on perf_counter)."""
+        while self._clears and self._clears[0][0] <= now:
+            _, kind = self._clears.pop(0)
+            self._clear_locked(kind)
 
     def _movement_boundary(self, begin: bool) -> None:
         """The host began (or ended) a movement: schedule or start the injections tied to it."""
@@ -839,6 +847,8 @@ class Emulator:
             t = min(t, self._delayed[0][0])
         if self._armed and DeviceFault.HOST_TIMEOUT not in self._latched:
             t = min(t, self._last_host + self._timeout)
+        if self._clears:
+            t = min(t, self._clears[0][0])
         return t
 
     def _wait(self, wake: float, spin: bool) -> None:
@@ -866,7 +876,8 @@ class Emulator:
                 os.write(fd, b"\x01")
 
     def _service(self, now: float) -> None:
-        """Everything but the tick: input, boot, watchdog, delayed frames, output."""
+        """Everything but the tick: timed clears, input, boot, watchdog, delayed frames, output."""
+        self._apply_clears(now)
         if self._wake_r is not None:
             with contextlib.suppress(OSError):
                 while os.read(self._wake_r, 4096):

@@ -375,6 +375,7 @@ class SerialDevice:
         self._hello: dict[str, Any] | None = None
         self._hello_count = 0
         self._foreign_version: int | None = None
+        self._bad_hello: str | None = None
         self._config_values: dict[ConfigKey, float] = {}
         self._config_count = 0
         self._acks: dict[int, Message | None] = {}
@@ -495,6 +496,10 @@ class SerialDevice:
                     raise SerialDeviceError(
                         f"device speaks protocol version {self._foreign_version}; "
                         f"this host speaks {PROTOCOL_VERSION}"
+                    )
+                if self._bad_hello is not None:
+                    raise SerialDeviceError(
+                        f"{cfg.port} sent a HELLO asneeded refuses: {self._bad_hello}"
                     )
                 if not self._connected:
                     raise SerialDeviceError(
@@ -658,11 +663,13 @@ class SerialDevice:
         v = self._per_dof(velocity_rad_s, "velocity_rad_s")
         self._send_quietly(MsgType.CMD_VELOCITY, {"velocity_rad_s": v.tolist()})
 
-    def stop(self) -> None:
-        """Safe torque on every motor until the next command (CMD_STOP). Never raises: on a
-        closed port it does nothing (``close()`` already sent CMD_STOP)."""
+    def stop(self) -> int | None:
+        """Safe torque on every motor until the next command (CMD_STOP); its sequence number
+        (a SAMPLE whose ``ack_seq`` names it has seen it applied), None if it was not sent. Never
+        raises: on a closed port it does nothing (``close()`` already sent CMD_STOP)."""
         if self._open:
-            self._send_quietly(MsgType.CMD_STOP, {})
+            return self._send_quietly(MsgType.CMD_STOP, {})
+        return None
 
     def reset_fault(self) -> None:
         """Clear the device's latched fault (CMD_RESET) and wait for its ACK; raise
@@ -885,6 +892,8 @@ class SerialDevice:
         self._malformed(str(exc))
         if exc.version is not None and exc.version != PROTOCOL_VERSION:
             self._foreign_version = exc.version
+        elif exc.header is not None and exc.header[1] == MsgType.HELLO and not self._open:
+            self._bad_hello = str(exc)  # e.g. free text for a name: refused at once, by rule
 
     def _malformed(self, why: str) -> None:
         self._n["malformed_frames"] += 1

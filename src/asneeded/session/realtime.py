@@ -30,7 +30,8 @@ a powered movement's supervisor has latched a fault on every unit and faded to z
 the robot is off; nothing is gained by running on; an unpowered movement goes on measuring),
 when the operator asked to stop
 (``stop_request`` set: an operator stop with its fade, "stopped"), or, paced by the device, when
-no sample has come for :data:`SILENT_END_S` ("silent"). So no movement takes longer than its
+no sample has come for :data:`SILENT_END_S`, or the movement has taken twice its duration plus
+a second of wall time ("silent"). So no movement takes longer than its
 duration, or one second of silence, whatever the device does.
 
 Between movements, :meth:`RealtimeRunner.operator_reset` is the simulated operator: it resets
@@ -296,19 +297,21 @@ class RealtimeRunner:
 
     def link_problem(self, ticks: int) -> str | None:
         """Run ``ticks`` idle supervisor ticks on fresh samples; why the link or the sensor is
-        not fit for powered control (a sample not within the watchdog's budget, NaN, a frozen
-        stream, a fault the device still reports), or None. Raises DeviceLostError."""
+        not fit for powered control, or None. Raises DeviceLostError.
+
+        Fresh means within the watchdog's budget, measured as the round trip where the device
+        acknowledges commands: each probe sends a stop and waits for the sample that has applied
+        it (``ack_seq``), so a link that is late (a constant delay looks like a clock offset to
+        the sample's timestamp) or silent shows. Then: finite, not frozen, no device fault."""
         dev, sup = self.device, self.supervisor
         budget = float(np.min(sup.limits.watchdog_timeout_s))
         waits = hasattr(dev, "wait_sample")
         for _ in range(ticks):
-            if waits:
-                if self.config.pace == "device":
-                    dev.stop()
-                sample = dev.wait_sample(budget)
-            else:
+            if not waits:
                 time.sleep(self.dt_s)
-                sample = dev.read()
+                sample, late = dev.read(), None
+            else:
+                sample, late = self._round_trip(budget)
             if lost := self.link_lost():
                 raise DeviceLostError(lost)
             if sample is None:
@@ -316,11 +319,12 @@ class RealtimeRunner:
                     f"no sample came within the watchdog's {budget * 1e3:.0f} ms: the link has "
                     "not recovered"
                 )
-            age = self.clock() - sample.t_s
             code = self._supervise_idle(sample)
-            if age > budget:
+            age = self.clock() - sample.t_s
+            if late is not None or age > budget:
+                ms = (late if late is not None else age) * 1e3
                 return (
-                    f"the device's samples arrive {age * 1e3:.0f} ms late, over the watchdog's "
+                    f"the device answers {ms:.0f} ms late, over the watchdog's "
                     f"{budget * 1e3:.0f} ms: the link is still late"
                 )
             finite = np.all(np.isfinite(sample.position_rad)) and np.all(
@@ -333,6 +337,23 @@ class RealtimeRunner:
             if code:
                 return f"the device still reports a fault of its own (code {code})"
         return None
+
+    def _round_trip(self, budget: float) -> tuple[Any, float | None]:
+        """Send a stop and wait up to ``budget`` for the sample that acknowledges it; (the last
+        sample seen or None, the time waited when no acknowledgement came in time or None)."""
+        dev = self.device
+        t0 = self.clock()
+        seq = dev.stop()
+        sample = None
+        while True:
+            left = budget - (self.clock() - t0)
+            got = dev.wait_sample(max(left, 0.0)) if left > 0 else None
+            if got is None:
+                return sample, (None if sample is None or seq is None else self.clock() - t0)
+            sample = got
+            ack = getattr(got, "ack_seq", None)
+            if seq is None or ack is None or ((ack - seq) & 0xFFFF) < 0x8000:
+                return sample, None  # applied (ack_seq at or past the stop's number)
 
     def _idle_tick(self) -> int:
         """One supervisor tick between movements: a fresh sample, no command; the device's
@@ -487,6 +508,10 @@ class RealtimeRunner:
             sample, primed = (got, True) if got is not None else (sample, False)
         stopping = False
         silent, silent_limit = 0, math.ceil(SILENT_END_S / cfg.sample_timeout_s)
+        # paced by the device, a movement may take twice its duration (plus a second) of wall
+        # time: a lock-step link runs faster than real time unless the device is failing
+        paced = cfg.pace == "device"
+        wall_limit = t0 + max(2.0 * n_ticks * dt, n_ticks * dt + SILENT_END_S)
         lost: str | None = None
         for k in range(n_ticks):
             if stop_when is not None and k and k % check_every == 0 and stop_when():
@@ -504,6 +529,10 @@ class RealtimeRunner:
             if silent >= silent_limit:  # lock step with a device that no longer answers
                 box["ended_by"] = "silent"
                 box["problem"] = f"no sample from the device for {SILENT_END_S:g} s"
+                break
+            if paced and k % 100 == 0 and perf() > wall_limit:  # answers, but far too slowly
+                box["ended_by"] = "silent"
+                box["problem"] = f"the device answered {k} ticks in {perf() - t0:.1f} s"
                 break
             if not stopping and self.stop_request.is_set():
                 sup.stop(self.stop_reason)  # an operator stop, with its fade (not an e-stop)
