@@ -33,8 +33,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from asneeded.apps.cli.main import app
-from asneeded.apps.cli.options import ID_MAX, SEED_MAX
 from cli_inprocess import check_clean_end, run
+
+SEED_MAX = 2**32 - 1  # the CLI's documented ranges (asneeded.apps.cli.options)
+ID_MAX = 2**63 - 1
 
 ROOT = typer.main.get_command(app)
 
@@ -409,6 +411,9 @@ _NOT_YET = {
 )
 def test_every_seed_and_id_takes_the_documented_range(command, name, param) -> None:
     """Every --seed is 0 to SEED_MAX and every id 1 to ID_MAX, checked by the parser."""
+    from asneeded.apps.cli import options
+
+    assert (options.SEED_MAX, options.ID_MAX) == (SEED_MAX, ID_MAX)
     lo, hi = (0, SEED_MAX) if name == "--seed" else (1, ID_MAX)
     assert (param.min, param.max) == (lo, hi)
 
