@@ -114,7 +114,12 @@ def test_a_process_killed_mid_trial_loses_at_most_100_ms(tmp_path):
     )
     try:
         assert proc.stdout.readline().strip() == "started"
-        time.sleep(0.7)
+        journal = db_path.parent / "kill.ticks" / "session-1" / ".trial-0.journal"
+        deadline = time.monotonic() + 30  # a loaded machine runs the recorder slowly
+        while time.monotonic() < deadline:
+            time.sleep(0.2)
+            if journal.exists() and read_journal(journal)[1].get("time_s", []).size > 200:
+                break
         killed_at = time.monotonic()
         os.kill(proc.pid, signal.SIGKILL)
     finally:
