@@ -88,10 +88,6 @@ ELSEWHERE: dict[tuple[str, str], tuple[frozenset[str], str]] = {
         (c, "--ticks-dir"): (_LONG_NAMES, "store: a ticks folder too long is an OSError")
         for c in ("report session", "report patient", "report study", "store check")
     },
-    ("session show", "session_id"): (
-        frozenset({str(ID_MAX + 1), "9" * 400}),
-        "apps/cli/session.py: session_id = id_argument(...) (OverflowError in SQLite)",
-    ),
     **{
         ("outcomes record", o): (
             frozenset({"9" * 400}),
@@ -388,10 +384,7 @@ def _seed_and_id_params() -> Iterator[tuple[str, str, object]]:
 
 
 #: Commands of other modules that do not yet take the shared ranges of apps/cli/options.py.
-_NOT_YET = {
-    ("exo subjects", "--seed"): "exo.py: seed = seed_option(...)",
-    ("session show", "session_id"): "session.py: session_id = id_argument(...)",
-}
+_NOT_YET: dict[tuple[str, str], str] = {}
 
 
 @pytest.mark.parametrize(

@@ -26,6 +26,7 @@ from asneeded.apps.cli.exo import run_exo
 from asneeded.control.fsr_aan import DEG, FSRAssistController, FSRAssistParams
 from asneeded.devices.elbow_exo import ElbowExo
 from asneeded.models.delgado_subjects import subject_names
+from asneeded.session.errors import SessionAbortedError
 from asneeded.store import Store
 
 WALL_DEADLINE_S = 120  # a hang fails the test after this (the tests need a few seconds each)
@@ -133,7 +134,7 @@ def test_a_fault_during_passive_training_aborts_the_session_with_its_reason(
     with Store(tmp_path / "fault.db") as db:
         code = db.new_patient(preset="delgado-s3")
         cfg = ExoSessionConfig(trials=1, training_reps=3, emg=False, record_ticks=False)
-        with pytest.raises(ParameterError, match="supervisor stopped the exoskeleton"):
+        with pytest.raises(SessionAbortedError, match="supervisor stopped the exoskeleton"):
             run_exo_session(db, code, cfg, stop_requested=lambda t: t > STOP_AFTER_S)
         detail = db.get_session(1)
         assert detail.status == "aborted"

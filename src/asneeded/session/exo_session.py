@@ -43,6 +43,7 @@ from asneeded.control.fsr_intent import FSRFilter, FSRIntentModel
 from asneeded.devices.elbow_exo import ElbowExo, ElbowExoParams
 from asneeded.models.delgado_subjects import get_subject
 from asneeded.models.joint_patient import JointPatients
+from asneeded.session.errors import SessionAbortedError
 from asneeded.session.supervisor import SafetySupervisor, SupervisorLimits
 from asneeded.store import Store
 from asneeded.store.payloads import json_value
@@ -80,7 +81,7 @@ MIN_ROM_DEG = 10.0
 DWELL_LIMITS_S = (0.2, 30.0)
 
 
-class ExoSessionAbortedError(ParameterError):
+class ExoSessionAbortedError(SessionAbortedError):
     """The session ended early (a latched supervisor fault, or a passive pass that did not reach
     its end within its time limit); it is stored as "aborted" with the reason."""
 

@@ -17,6 +17,7 @@ from rich.console import Console
 from rich.table import Table
 
 from asneeded._validation import ParameterError
+from asneeded.apps.cli.options import seed_option
 from asneeded.control.fsr_aan import FSRAssistParams
 from asneeded.models.delgado_subjects import get_subject, subject_names
 from asneeded.session.exo_session import (
@@ -214,7 +215,7 @@ def subjects_table(seed: int = 0, trials: int = 10) -> list[dict[str, Any]]:
 
 @exo_app.command("subjects")
 def subjects(
-    seed: int = typer.Option(0, help="Random seed of the sessions."),
+    seed: int = seed_option("Random seed of the sessions."),
     trials: int = typer.Option(10, min=1, help="Attempted repetitions per subject."),
     as_json: bool = typer.Option(False, "--json", help="One JSON array for scripts."),
     markdown: bool = typer.Option(False, "--markdown", help="A Markdown table (for the docs)."),

@@ -19,6 +19,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from asneeded._validation import ParameterError
+from asneeded.apps.cli.options import id_argument
 from asneeded.apps.cli.paths import output_folder
 from asneeded.models.joint_presets import preset_names
 from asneeded.session.errors import SessionAbortedError
@@ -160,6 +161,15 @@ def _stop_on_signals(stop: threading.Event, got: list[str]) -> Iterator[None]:
             signal.signal(sig, handler)
 
 
+@contextlib.contextmanager
+def _aborted_exits(db: Store) -> Iterator[None]:
+    """An aborted elbow-exoskeleton session: its reason and what was kept; exit status 3."""
+    try:
+        yield
+    except SessionAbortedError as exc:
+        raise typer.Exit(_say_aborted(db, exc, [])) from None
+
+
 def _say_aborted(db: Store, exc: SessionAbortedError, got: list[str]) -> int:
     """Tell the operator why the session stopped and what was kept; the exit status."""
     sessions = db.list_sessions()
@@ -289,7 +299,7 @@ def run(
         from asneeded.apps.cli.exo import run_exo
 
         x = {k: _EXO_DEFAULTS[k] if v is None else v for k, v in exo_given.items() if k != "out"}
-        with open_store(store, ticks_dir) as db:
+        with open_store(store, ticks_dir) as db, _aborted_exits(db):
             run_exo(
                 db,
                 patient_preset=patient_preset,
@@ -552,7 +562,7 @@ def exo_attempts(detail: Any) -> dict[str, Any]:
 
 @session_app.command("show")
 def show(
-    session_id: int = typer.Argument(..., help="Session id (see `asneeded sessions list`)."),
+    session_id: int = id_argument("Session id (see `asneeded sessions list`)."),
     store: str | None = typer.Option(None, help=_STORE_HELP),
     ticks_dir: str | None = typer.Option(None, help=_TICKS_HELP),
     as_json: bool = typer.Option(False, "--json", help="One JSON object for scripts."),
