@@ -376,3 +376,14 @@ def test_console_script_errors_are_one_line(tmp_path) -> None:
         assert fragment.lower() in lines[0].lower(), (argv, proc.stderr)
         assert "jane@" not in proc.stderr + proc.stdout
     assert not (tmp_path / "out").exists() and not (tmp_path / "emken-experiment").exists()
+
+
+def test_a_stiffness_that_overflows_the_error_is_refused_at_the_boundary() -> None:
+    """k = 1e-320 passed the learner's check (k > 0) and the no-robot scenarios printed
+    RuntimeWarnings (g_H/k overflowed): the learner now refuses it with its reason."""
+    from asneeded._validation import ParameterError
+    from asneeded.models import TrialLearnerParams
+
+    with pytest.raises(ParameterError, match="g_h/k, 1/k and s_max/k are finite"):
+        TrialLearnerParams(k=1e-320)
+    assert TrialLearnerParams(k=1e-3).n == 1

@@ -96,6 +96,15 @@ class TrialLearnerParams:
             "a non-positive gain means the human does not correct errors (eq. 3)",
         )
         require("k", self.k, lambda a: a > 0, "> 0", "the limb is a spring of positive stiffness")
+        with np.errstate(over="ignore", divide="ignore"):
+            ratios = np.stack([self.g_h / self.k, 1.0 / self.k, self.s_max / self.k])
+        require(
+            "k",
+            self.k,
+            lambda a: np.all(np.isfinite(ratios), axis=0),
+            "large enough that g_h/k, 1/k and s_max/k are finite numbers",
+            "the error is the force over the stiffness (eq. 4): a stiffness near 0 overflows it",
+        )
         require(
             "m",
             self.m,
