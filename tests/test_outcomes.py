@@ -158,3 +158,43 @@ def test_outcomes_anova_missing_follow_ups_follow_the_clinical_rule():
 def test_outcomes_anova_needs_groups():
     with pytest.raises(ParameterError, match="group"):
         outcomes_anova(_clinical_table().assign(group=None))
+
+
+def test_mas_takes_its_grades_only_and_forces_have_their_instruments_ranges():
+    for grade in (0, 1, "1+", 2, 3, 4):
+        OutcomeRecord("baseline", mas=grade)
+    for bad in (0.3, 1.2, 2.7, 3.5):
+        with pytest.raises(ParameterError, match="not a Modified Ashworth grade"):
+            OutcomeRecord("baseline", mas=bad)
+    OutcomeRecord("baseline", grip_n=1000.0, pinch_n=300.0)
+    with pytest.raises(
+        ParameterError, match=r"grip_n = 1000.5 is outside its scale \(0 to 1000 N\)"
+    ):
+        OutcomeRecord("baseline", grip_n=1000.5)
+    with pytest.raises(ParameterError, match=r"pinch_n .* \(0 to 300 N\)"):
+        OutcomeRecord("baseline", pinch_n=1e9)
+
+
+def test_record_outcomes_merges_per_measure_and_returns_each_change(tmp_path):
+    with Store(tmp_path / "m.db") as db:
+        code = db.new_patient(attributes={"virtual_patient": {"k": 1}})
+        first = record_outcomes(db, code, OutcomeRecord("baseline", arat=25, mas="1+"))
+        assert [str(c) for c in first] == ["arat 25 (new)", "mas 1+ (new)"]
+        record_outcomes(db, code, OutcomeRecord("post", arat=30))
+        fixed = record_outcomes(db, code, OutcomeRecord("baseline", arat=26, grip_n=40.0))
+        assert [str(c) for c in fixed] == ["arat 25 -> 26 (corrected)", "grip_n 40 (new)"]
+        gone = record_outcomes(db, code, OutcomeRecord("post"), clear=["arat"])
+        assert [str(c) for c in gone] == ["arat 30 removed"]
+        assert [r.visit for r in load_outcomes(db, code)] == ["baseline"]  # emptied: removed
+        assert load_outcomes(db, code)[0].measures() == {"arat": 26.0, "mas": 1.5, "grip_n": 40.0}
+        assert db.get_patient(code).attributes["virtual_patient"] == {"k": 1}  # kept
+        with pytest.raises(ParameterError, match="no measure given for visit 2wk"):
+            record_outcomes(db, code, OutcomeRecord("2wk"))
+        with pytest.raises(ParameterError, match="given and cleared at once"):
+            record_outcomes(db, code, OutcomeRecord("2wk", arat=3), clear=["arat"])
+        with pytest.raises(ParameterError, match="cannot clear 'speed'"):
+            record_outcomes(db, code, OutcomeRecord("2wk"), clear=["speed"])
+        # a value stored before the scales were enforced: a clear error naming the visit
+        db.update_attributes(code, {"clinical_outcomes": {"post": {"mas": 2.7}}})
+        with pytest.raises(ParameterError, match="visit post: stored outcomes are invalid"):
+            load_outcomes(db, code)
