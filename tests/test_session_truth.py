@@ -157,14 +157,14 @@ def test_a_disconnect_during_training_on_a_serial_port_aborts(tmp_path):
         assert port.startswith("/dev/"), port
         run = subprocess.Popen(
             [*_cmd(), "session", "run", "--patient-preset", "isci-moderate", "--lockstep",
-             "--device", f"serial:{port}", *SHORT],
+             "--device", f"serial:{port}", *SHORT, "--minutes", "0.5"],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
             env=_env(tmp_path),
         )  # fmt: skip
         try:
-            n = _wait_for_trials(db, 7, run)  # calibration, evaluation and a training movement
+            n = _wait_for_trials(db, 7, run)  # calibration, evaluation, a training movement
             emu.stdin.write("disconnect\n")
             emu.stdin.flush()
             _, err = run.communicate(timeout=60)

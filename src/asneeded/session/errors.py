@@ -8,7 +8,9 @@ kept, and the command line prints the reason and exits non-zero.
 
 from __future__ import annotations
 
-__all__ = ["ABORT_CAUSES", "DeviceLostError", "SessionAbortedError"]
+import threading
+
+__all__ = ["ABORT_CAUSES", "DeviceLostError", "SessionAbortedError", "StopRequest", "stopped"]
 
 #: What ended a session early: the device's link is gone (unplugged, its process died), a
 #: supervisor fault whose cause did not go away (the operator gave up resetting), or an
@@ -34,3 +36,24 @@ class DeviceLostError(SessionAbortedError):
 
     def __init__(self, reason: str) -> None:
         super().__init__(reason, "DEVICE_LOST")
+
+
+class StopRequest(threading.Event):
+    """The operator's request to stop a session: set from any thread or a signal handler with
+    :meth:`request`; ``reason`` says who asked ("operator", "SIGINT", "SIGTERM")."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.reason = "operator"
+
+    def request(self, reason: str = "operator") -> None:
+        self.reason = reason
+        self.set()
+
+
+def stopped(stop: threading.Event | None) -> SessionAbortedError:
+    """The abort of a session its operator stopped (the signal named when a signal asked)."""
+    reason = getattr(stop, "reason", "operator")
+    signal = reason if reason.startswith("SIG") else None
+    why = "the operator stopped the session" + (f" ({signal})" if signal else "")
+    return SessionAbortedError(why, "OPERATOR_STOP", signal=signal)

@@ -535,7 +535,8 @@ class RealtimeRunner:
                 box["problem"] = f"the device answered {k} ticks in {perf() - t0:.1f} s"
                 break
             if not stopping and self.stop_request.is_set():
-                sup.stop(self.stop_reason)  # an operator stop, with its fade (not an e-stop)
+                why = getattr(self.stop_request, "reason", self.stop_reason)
+                sup.stop(why)  # an operator stop, with its fade (not an e-stop)
                 stopping = True
             deadline = t0 + k * dt
             if cfg.pace == "clock":

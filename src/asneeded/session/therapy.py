@@ -43,7 +43,7 @@ from asneeded.devices.base import Device
 from asneeded.devices.sim import SimDevice, mahi_info
 from asneeded.models.joint_patient import JointPatientParams, JointPatients, JointPatientState
 from asneeded.models.joint_presets import get_preset
-from asneeded.session.errors import DeviceLostError, SessionAbortedError
+from asneeded.session.errors import DeviceLostError, SessionAbortedError, stopped
 from asneeded.session.protocols import (
     DOFS,
     ProtocolParams,
@@ -330,6 +330,7 @@ def _record_movement(
     res: MovementResult,
     extra: dict[str, Any],
     controller_state: dict[str, Any] | None,
+    stop: threading.Event | None = None,
 ) -> None:
     """Record one movement: its events, then its trial. A movement the device's loss or an
     operator stop cut short is kept as ``interrupted-<kind>`` (no controller state: it taught
@@ -353,7 +354,7 @@ def _record_movement(
     if res.ended_by == "lost":
         raise DeviceLostError(res.problem or "the device was lost")
     if res.ended_by == "stopped":
-        raise SessionAbortedError("the operator stopped the session", "OPERATOR_STOP")
+        raise stopped(stop)
 
 
 def _ready(
@@ -364,7 +365,7 @@ def _ready(
     refused: list[str] = []
     while True:
         if stop is not None and stop.is_set():
-            raise SessionAbortedError("the operator stopped the session", "OPERATOR_STOP")
+            raise stopped(stop)
         angle = d.start_angle()
         if not d.faulted and not np.all(np.isfinite(angle)):
             angle = d.start_angle()  # a NaN angle the supervisor has not judged yet: once more
@@ -409,7 +410,7 @@ def _unpowered(
     spec = TrialSpec(_ready(store, session_id, index, d, stop), target, outward, rom)
     # always recorded: the unpowered movements are the session's measurements (metrics)
     res = d.run(store, session_id, index, kind, spec, duration_s, powered=False, record=True)
-    _record_movement(store, session_id, index, d, kind, res, {"target_rad": target}, None)
+    _record_movement(store, session_id, index, d, kind, res, {"target_rad": target}, None, stop)
     return res
 
 
@@ -716,7 +717,7 @@ def _run_dof(
         extra["completed"] = done and res.ended_by in ("time", "stop_when")
         rep.faults += faults
         _record_movement(
-            store, session_id, index, d, "training", res, extra, d.controller.state_dict()
+            store, session_id, index, d, "training", res, extra, d.controller.state_dict(), stop
         )
         index += 1
         used += duration + p.inter_trial_s

@@ -22,7 +22,7 @@ from asneeded._validation import ParameterError
 from asneeded.apps.cli.options import id_argument
 from asneeded.apps.cli.paths import output_folder
 from asneeded.models.joint_presets import preset_names
-from asneeded.session.errors import SessionAbortedError
+from asneeded.session.errors import SessionAbortedError, StopRequest
 from asneeded.session.protocols import DOFS, MAX_SESSION_MINUTES, ProtocolParams
 from asneeded.session.therapy import MAX_SEED, SessionReport, TherapyConfig, run_programme
 from asneeded.store import Store
@@ -139,7 +139,7 @@ def _refuse_others(device: str, given: dict[str, Any], allowed: set[str]) -> Non
 
 
 @contextlib.contextmanager
-def _stop_on_signals(stop: threading.Event, got: list[str]) -> Iterator[None]:
+def _stop_on_signals(stop: StopRequest, got: list[str]) -> Iterator[None]:
     """Ctrl-C and SIGTERM ask the session to stop (an operator stop: the movement in progress
     fades out and is kept as interrupted, the session is stored as aborted); a second one stops
     at once."""
@@ -151,7 +151,7 @@ def _stop_on_signals(stop: threading.Event, got: list[str]) -> Iterator[None]:
         if stop.is_set():
             raise KeyboardInterrupt
         got.append(signal.Signals(signum).name)
-        stop.set()
+        stop.request(got[-1])
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -187,9 +187,8 @@ def _say_aborted(db: Store, exc: SessionAbortedError, got: list[str]) -> int:
     err.print(f"[bold red]error:[/] session aborted: {exc.reason}", highlight=False)
     if kept:
         err.print(kept, highlight=False)
-    report = db.check()
-    if not report.ok:
-        err.print("the store has unfinished records: run `asneeded store check --repair`")
+    if last is not None and any((db.ticks_dir / f"session-{last.id}").glob(".trial-*.journal")):
+        err.print("a movement is left in its journal: run `asneeded store check --repair`")
     name = exc.signal or (got[0] if got else None)
     if name is not None:
         return 128 + int(signal.Signals[name])
@@ -357,7 +356,7 @@ def run(
 
         factory = device_factory(device, pace="lockstep" if lockstep else "realtime", inject=inject)
         realtime = RealtimeConfig(pace="device" if lockstep else "clock")
-    stop, got = threading.Event(), []
+    stop, got = StopRequest(), []
     with open_store(store, ticks_dir) as db:
         if patient is not None:
             db.get_patient(patient)  # unknown: a clear error before anything runs
