@@ -129,6 +129,7 @@ def test_the_console_script_reports_a_damaged_page_in_one_line(copy):
         ("session", "show", "1"),
         ("report", "session", "1", "--out", str(copy.parent / "report")),
         ("outcomes", "show", "sub-0001"),
+        ("session", "run", "--patient", "sub-0001", "--minutes", "1", "--no-ticks"),
     ]
     with ThreadPoolExecutor(3) as pool:
         runs = list(pool.map(lambda a: run_cli(*a, "--store", str(copy), env=env), commands))
