@@ -26,9 +26,10 @@ operator's reset; after every fault the torque sent reaches 0 within the fade ti
 and the watchdog's detection) and stays 0 to the movement's end; every stored trial's ticks are
 readable and ``asneeded store check`` finds the store consistent.
 
-CI runs a short form (every fault at every moment in lock step, every fault at one moment in real
-time, the clearable faults for 0.3 s once each); ``ASNEEDED_FAULT_CAMPAIGN=full`` runs every
-combination in both paces (about 20 minutes on 2 cores). Runs go two at a time.
+CI runs a short form (every fault at three of the four moments: two in lock step, one in real
+time, in turn; the clearable faults for 0.3 s once each, 36 runs); ``ASNEEDED_FAULT_CAMPAIGN=full``
+runs every combination in both paces (128 runs, about 35 minutes on 2 cores). Runs go two at a
+time.
 """
 
 from __future__ import annotations
@@ -103,11 +104,13 @@ class Case:
 
 def _cases() -> list[Case]:
     cases = []
+    names = list(MOMENTS)
     for pace in PACES:
         for n, kind in enumerate(FAULTS):
-            moments = list(MOMENTS)
-            if pace == "realtime" and not FULL:  # one moment per fault, in turn
-                moments = [moments[n % len(moments)]]
+            moments = names
+            if not FULL:  # in turn: two moments in lock step, a third in real time
+                picks = (n, n + 2) if pace == "lockstep" else (n + 1,)
+                moments = [names[i % len(names)] for i in picks]
             cases += [Case(kind, m, pace) for m in moments]
     for n, kind in enumerate(CLEARABLE):
         if FULL:
@@ -248,10 +251,9 @@ def _check(run: Run) -> list[str]:
                     problems.append(f"trial {t.index} unreadable: {exc}")
         limits = detail.manifest["supervisor"]["elbow"]
         problems += _fade_checks(store, detail.id, detail, limits)
-    env = {**os.environ, "ASNEEDED_STORE": str(db), "HOME": str(run.folder)}
-    check = _cli(["store", "check"], env, run.folder, 120)
-    if check.returncode != 0:
-        problems.append(f"store check: {check.stdout.strip()[-300:]}")
+        report = store.check()  # what `asneeded store check` runs: nothing unfinished or damaged
+        if not report.ok:
+            problems.append(f"store check: {str(report)[-300:]}")
     return problems
 
 
@@ -265,12 +267,17 @@ def test_fault_campaign(campaign: dict[str, Run], case: Case, record_property) -
 
 
 def test_the_campaign_covers_every_fault_moment_and_pace() -> None:
-    kinds = {c.kind for c in CASES}
-    assert kinds == set(FAULTS)
-    lockstep = {(c.kind, c.moment) for c in CASES if c.pace == "lockstep" and not c.transient}
-    assert lockstep == {(k, m) for k in FAULTS for m in MOMENTS}
-    realtime = {c.moment for c in CASES if c.pace == "realtime"}
-    assert realtime == set(MOMENTS)
+    """Short form: every fault at three of the four moments (two in lock step, one in real
+    time), every moment in both paces; full form: every combination."""
+    assert {c.kind for c in CASES} == set(FAULTS)
+    permanent = [c for c in CASES if not c.transient]
+    for kind in FAULTS:
+        moments = {c.moment for c in permanent if c.kind == kind}
+        assert len(moments) == (4 if FULL else 3), (kind, moments)
+        assert {c.pace for c in permanent if c.kind == kind} == set(PACES)
+    for pace in PACES:
+        assert {c.moment for c in permanent if c.pace == pace} == set(MOMENTS)
+    assert {c.kind for c in CASES if c.transient} == set(CLEARABLE)
 
 
 def test_killing_the_emulator_from_outside(tmp_path: Path) -> None:

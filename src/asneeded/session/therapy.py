@@ -765,21 +765,26 @@ def run_programme(
     else:
         done = len(store.list_sessions(patient_code))
     reports: list[SessionReport] = []
-    for k in range(sessions):
-        rep = run_session(
-            store,
-            patient_code,
-            cfg,
-            number=done + k + 1,
-            seed=seed + done + k,
-            on_movement=on_movement,
-            device=device,
-            realtime=realtime,
-            preset=preset,
-            stop=stop,
-        )
-        patient_code = rep.patient_code
-        reports.append(rep)
-        if on_session is not None:
-            on_session(rep)
+    with contextlib.ExitStack() as leases:  # the patient's lease, held for the whole programme
+        if patient_code is not None:
+            leases.enter_context(store.lease_patient(patient_code))
+        for k in range(sessions):
+            rep = run_session(
+                store,
+                patient_code,
+                cfg,
+                number=done + k + 1,
+                seed=seed + done + k,
+                on_movement=on_movement,
+                device=device,
+                realtime=realtime,
+                preset=preset,
+                stop=stop,
+            )
+            if patient_code is None:  # a new patient: its lease from its first session on
+                leases.enter_context(store.lease_patient(rep.patient_code))
+            patient_code = rep.patient_code
+            reports.append(rep)
+            if on_session is not None:
+                on_session(rep)
     return reports
