@@ -66,42 +66,7 @@ LONG_WORK = {
 
 #: Defects this test found in code other modules own, not fixed here yet: (command, parameter,
 #: values) -> where the fix belongs. Each must still fail (strict): fixed, it is to be removed.
-_LONG_NAMES = frozenset({"x" * 5000, "n" * 300})
-ELSEWHERE: dict[tuple[str, str], tuple[frozenset[str], str]] = {
-    **{
-        (c, "--store"): (
-            _LONG_NAMES,
-            "store/store.py: a path too long is an OSError, not a StoreError",
-        )
-        for c in (
-            "session show",
-            "sessions list",
-            "report session",
-            "report patient",
-            "report study",
-            "outcomes record",
-            "outcomes show",
-            "store check",
-        )
-    },
-    **{
-        (c, "--ticks-dir"): (_LONG_NAMES, "store: a ticks folder too long is an OSError")
-        for c in ("report session", "report patient", "report study", "store check")
-    },
-    **{
-        ("outcomes record", o): (
-            frozenset({"9" * 400}),
-            "analysis/outcomes.py: an int beyond the float range is an OverflowError",
-        )
-        for o in (
-            "--arat",
-            "--grassp-strength",
-            "--grassp-sensation",
-            "--grassp-prehension-ability",
-            "--grassp-prehension-performance",
-        )
-    },
-}
+ELSEWHERE: dict[tuple[str, str], tuple[frozenset[str], str]] = {}
 
 
 def _elsewhere(command: str, name: str, value: str) -> bool:

@@ -116,9 +116,11 @@ class OutcomeRecord:
             if isinstance(v, bool) or not isinstance(v, int | float):
                 raise ParameterError(f"{f.name} must be a number, got {v!r}")
             lo, hi = MEASURES[f.name]
+            unit = " N" if f.name.endswith("_n") else ""
+            scale = f"{lo:g} to {hi:g}{unit}" if hi is not None else f">= {lo:g}{unit}"
+            if isinstance(v, int) and abs(v) > 2**53:  # beyond any scale (and a float's range)
+                raise ParameterError(f"{f.name} is outside its scale ({scale})")
             if not math.isfinite(v) or v < lo or (hi is not None and v > hi):
-                unit = " N" if f.name.endswith("_n") else ""
-                scale = f"{lo:g} to {hi:g}{unit}" if hi is not None else f">= {lo:g}{unit}"
                 raise ParameterError(f"{f.name} = {v!r} is outside its scale ({scale})")
             if f.name in _INTEGER and float(v) != int(v):
                 raise ParameterError(f"{f.name} is a whole-number score, got {v!r}")

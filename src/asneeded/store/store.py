@@ -13,6 +13,7 @@ every database error leaves the store as a one-line :class:`StoreError` naming i
 from __future__ import annotations
 
 import copy
+import errno
 import logging
 import math
 import operator
@@ -152,6 +153,9 @@ class Store:
         self._implicit: dict[int, str] = {}  # session id -> code, leased by start_session
         self._stop = threading.Event()
         self._renewer: threading.Thread | None = None
+        for what, path in (("store database", db_file), ("tick folder", self._ticks_dir)):
+            if path is not None:
+                _usable_path(what, path)
         if db_file is not None:
             if create:
                 try:
@@ -1142,6 +1146,19 @@ _NOT_REPAIRED = (
 
 
 # -- validation and lookups ---------------------------------------------------------------
+
+
+def _usable_path(what: str, path: Path) -> None:
+    """A path the file system can take (each name within NAME_MAX, the whole within PATH_MAX),
+    else StoreError, so that an impossible ``--store`` is a message, not an OSError."""
+    try:
+        os.stat(path)
+    except (FileNotFoundError, NotADirectoryError):
+        pass
+    except OSError as exc:
+        if exc.errno in (errno.ENAMETOOLONG, errno.ELOOP):
+            shown = str(path) if len(str(path)) <= 120 else str(path)[:117] + "..."
+            raise StoreError(f"the {what} path {shown} cannot be used: {exc.strerror}") from None
 
 
 def _now() -> datetime:
