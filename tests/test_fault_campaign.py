@@ -280,39 +280,51 @@ def test_the_campaign_covers_every_fault_moment_and_pace() -> None:
     assert {c.kind for c in CASES if c.transient} == set(CLEARABLE)
 
 
-def test_killing_the_emulator_from_outside(tmp_path: Path) -> None:
-    """SIGKILL of the emulator behind ``--device emulator`` during training (found as the CLI's
-    child process): the session ends aborted with DEVICE_LOST, exit 3, within the bound."""
+@pytest.mark.parametrize("where", ["built-in", "serial"])
+def test_killing_the_emulator_from_outside(tmp_path: Path, where: str) -> None:
+    """SIGKILL of the emulator during training: the one ``--device emulator`` starts (found as
+    the CLI's child process), or an ``asneeded emulate`` behind ``--device serial:PORT``. The
+    session ends aborted with DEVICE_LOST, exit 3, within the bound; the trials kept are
+    readable. (Before, each ended "completed", exit 0, with no fault.)"""
     env = {**os.environ, "ASNEEDED_STORE": str(tmp_path / "s.db"), "HOME": str(tmp_path)}
     exe = Path(sys.executable).with_name("asneeded")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "asneeded"]
+    args = [*cmd, "session", "run", *SESSION_ARGS, "--lockstep", "--minutes", "0.5"]
+    emulator = None
+    if where == "serial":
+        emulator = subprocess.Popen(
+            [*cmd, "emulate", "--pace", "lockstep", "--no-stdin"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        assert emulator.stdout is not None
+        port = emulator.stdout.readline().removeprefix("port: ").strip()
+        args[args.index("emulator")] = f"serial:{port}"
     proc = subprocess.Popen(
-        [*cmd, "session", "run", *SESSION_ARGS, "--lockstep"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-        cwd=tmp_path,
+        args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path
     )
     killed = False
     try:
         deadline = time.monotonic() + 90
         while time.monotonic() < deadline and proc.poll() is None and not killed:
             time.sleep(0.05)
-            children = _children(proc.pid)
-            if not children or not (tmp_path / "s.db").exists():
+            targets = [emulator.pid] if emulator is not None else _children(proc.pid)
+            if not targets or not (tmp_path / "s.db").exists():
                 continue
             with Store(tmp_path / "s.db") as store:
                 sessions = store.list_sessions()
                 n = len(store.get_session(sessions[0].id).trials) if sessions else 0
-            if n >= 6:  # calibration and evaluation kept: training is under way
-                for child in children:
-                    os.kill(child, 9)
+            if n >= 7:  # calibration, evaluation and a training movement kept: training goes on
+                for pid in targets:
+                    os.kill(pid, 9)
                 killed = True
         _, err = proc.communicate(timeout=RUN_BOUND_S)
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        for p in (proc, emulator):
+            if p is not None and p.poll() is None:
+                p.kill()
     assert killed, "the session ended before training began"
     assert proc.returncode == 3, err
     assert "Traceback" not in err and "session aborted" in err and "device was lost" in err
