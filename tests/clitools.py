@@ -16,3 +16,18 @@ def run_cli(
     return subprocess.run(
         [*cmd, *args], capture_output=True, text=True, env=env, cwd=cwd, timeout=600, check=False
     )
+
+
+def readonly_folder(tmp: Path) -> Path | None:
+    """A folder no file can be created in: a chmod 555 one, or (as root, which ignores the
+    permission bits) /sys; None when this machine has none."""
+    ro = tmp / "read-only"
+    ro.mkdir()
+    ro.chmod(0o555)
+    for candidate in (ro, Path("/sys")):
+        try:
+            (candidate / ".probe").write_text("")
+        except OSError:
+            return candidate
+        (candidate / ".probe").unlink()
+    return None

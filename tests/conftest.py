@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 
 from asneeded.store import Store
+from clitools import readonly_folder
 
 
 def _pg_bin() -> Path | None:
@@ -101,3 +102,12 @@ def open_store(request: pytest.FixtureRequest, tmp_path: Path) -> Callable[[], S
         return lambda: Store(path)
     url = request.getfixturevalue("postgres_url")
     return lambda: Store(url, ticks_dir=tmp_path / "study.ticks")
+
+
+@pytest.fixture
+def readonly(tmp_path: Path) -> Path:
+    """A folder no file can be created in (see clitools.readonly_folder)."""
+    found = readonly_folder(tmp_path)
+    if found is None:
+        pytest.skip("no folder here refuses writes")
+    return found

@@ -34,6 +34,7 @@ from hypothesis import strategies as st
 
 from asneeded.apps.cli.main import app
 from cli_inprocess import check_clean_end, run
+from clitools import readonly_folder
 
 SEED_MAX = 2**32 - 1  # the CLI's documented ranges (asneeded.apps.cli.options)
 ID_MAX = 2**63 - 1
@@ -161,7 +162,7 @@ def world(tmp_path_factory) -> Iterator[dict[str, object]]:
         existing_file.write_text("not a folder\n")
         folder = tmp / "a-folder"
         folder.mkdir()
-        readonly = _readonly_folder(tmp)
+        readonly = readonly_folder(tmp)
         paths = [
             str(existing_file),
             str(folder),
@@ -188,20 +189,6 @@ def world(tmp_path_factory) -> Iterator[dict[str, object]]:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
-
-
-def _readonly_folder(tmp: Path) -> Path | None:
-    """A folder no file can be created in: a chmod 555 one, or (as root) /sys."""
-    ro = tmp / "read-only"
-    ro.mkdir()
-    ro.chmod(0o555)
-    for candidate in (ro, Path("/sys")):
-        try:
-            (candidate / ".probe").write_text("")
-        except OSError:
-            return candidate
-        (candidate / ".probe").unlink()
-    return None
 
 
 def _base(command: str, w: dict[str, object]) -> tuple[list[str], dict[str, str | None]]:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import matplotlib
 
 matplotlib.use("Agg")
@@ -18,20 +16,6 @@ from asneeded.apps.cli.paths import (
     output_folder,
     plot_file,
 )
-
-
-@pytest.fixture
-def readonly(tmp_path: Path) -> Path:
-    ro = tmp_path / "read-only"
-    ro.mkdir()
-    ro.chmod(0o555)
-    for candidate in (ro, Path("/sys")):
-        try:
-            (candidate / ".probe").write_text("")
-        except OSError:
-            return candidate
-        (candidate / ".probe").unlink()
-    pytest.skip("no folder here refuses writes")
 
 
 def test_folders(tmp_path, readonly) -> None:

@@ -28,21 +28,6 @@ def _one_error_line(ran, code: int = 2) -> str:
 
 
 @pytest.fixture
-def readonly(tmp_path: Path) -> Path:
-    """A folder no file can be created in (chmod 555; as root, /sys)."""
-    ro = tmp_path / "read-only"
-    ro.mkdir()
-    ro.chmod(0o555)
-    for candidate in (ro, Path("/sys")):
-        try:
-            (candidate / ".probe").write_text("")
-        except OSError:
-            return candidate
-        (candidate / ".probe").unlink()
-    pytest.skip("no folder here refuses writes")
-
-
-@pytest.fixture
 def participants(tmp_path: Path):
     def write(text: str) -> str:
         path = tmp_path / "participants.csv"
