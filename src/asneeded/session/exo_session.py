@@ -44,6 +44,7 @@ from asneeded.devices.elbow_exo import ElbowExo, ElbowExoParams
 from asneeded.models.delgado_subjects import get_subject
 from asneeded.models.joint_patient import JointPatients
 from asneeded.session.errors import SessionAbortedError
+from asneeded.session.events import record_supervisor_events
 from asneeded.session.supervisor import SafetySupervisor, SupervisorLimits
 from asneeded.store import Store
 from asneeded.store.payloads import json_value
@@ -541,15 +542,9 @@ def run_exo_session(
         stopped = True
         return ExoSessionReport(sid, math.nan, [], {}, stopped=True)
     except _FaultedError:
-        for e in rig.supervisor.events:
-            store.record_event(
-                sid,
-                e.time_s,
-                e.kind.name.lower(),
-                e.cause.name,
-                {"message": e.message},
-                trial_index=_trial_at(trial_starts, e.time_s),
-            )
+        record_supervisor_events(
+            store, sid, rig.supervisor.events, lambda t: _trial_at(trial_starts, t)
+        )
         why = "the supervisor stopped the exoskeleton: " + "; ".join(
             e.message for e in rig.supervisor.events if e.is_fault
         )

@@ -44,6 +44,7 @@ from asneeded.devices.sim import SimDevice, mahi_info
 from asneeded.models.joint_patient import JointPatientParams, JointPatients, JointPatientState
 from asneeded.models.joint_presets import get_preset
 from asneeded.session.errors import DeviceLostError, SessionAbortedError, stopped
+from asneeded.session.events import record_supervisor_events
 from asneeded.session.protocols import (
     DOFS,
     ProtocolParams,
@@ -310,15 +311,7 @@ def _warm_up(cfg: TherapyConfig) -> None:
 def _record_events(store: Store, session_id: int, index: int, d: _Dof) -> None:
     """The supervisor's events since the last record (a movement's, powered or not, or those
     between movements), with the trial they belong to (or come before)."""
-    for e in d.new_events():
-        store.record_event(
-            session_id,
-            e.time_s,
-            e.kind.name.lower(),
-            e.cause.name,
-            {"message": e.message},
-            trial_index=index,
-        )
+    record_supervisor_events(store, session_id, d.new_events(), index)
 
 
 def _record_movement(
