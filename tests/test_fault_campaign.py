@@ -22,8 +22,8 @@ operator's reset once the cause is gone, the session "completed".
 What every run must show (``_check``): it ends within RUN_BOUND_S; no traceback; the exit code,
 the stored status and the printed outcome agree; an aborted session has an event that says why
 and, for a lost device, a DEVICE_LOST fault; a completed one has every fault followed by the
-operator's reset; after every fault the torque sent reaches 0 within the fade time (plus a tick
-and the watchdog's detection) and stays 0 to the movement's end; every stored trial's ticks are
+operator's reset; after every fault the torque sent reaches 0 within the fade time (from the
+tripping tick, plus a tick) and stays 0 to the movement's end; every stored trial's ticks are
 readable and ``asneeded store check`` finds the store consistent.
 
 CI runs a short form (every fault at three of the four moments: two in lock step, one in real
@@ -171,11 +171,10 @@ def campaign(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Run]:
 
 
 def _fade_checks(store: Store, session_id: int, detail, limits: dict) -> list[str]:
-    """After every fault the torque sent reaches 0 within the fade (+ a tick, + the watchdog's
-    own detection delay) and stays 0 until the movement ends."""
+    """After every fault the torque sent reaches 0 within the fade (from the tick that tripped,
+    plus a tick) and stays 0 until the movement ends."""
     problems = []
     fade = float(np.max(limits["fade_time_s"]))
-    watchdog = float(np.max(limits["watchdog_timeout_s"]))
     trials = {t.index: t for t in detail.trials}
     for e in detail.events:
         if e.kind != "fault" or e.cause == "DEVICE_LOST" or e.trial_index not in trials:
@@ -185,7 +184,7 @@ def _fade_checks(store: Store, session_id: int, detail, limits: dict) -> list[st
             continue  # a trip between movements: no torque was being sent
         ticks = store.load_ticks(session_id, trial.index)
         t, sent = ticks["time_s"], ticks["applied_nm"]
-        after = t > e.time_s + fade + 0.002 + watchdog
+        after = t >= e.time_s + fade + 0.002  # the trip's tick + the fade + a tick of rounding
         if np.any(np.abs(sent[after]) > 0):
             worst = float(np.max(np.abs(sent[after])))
             problems.append(f"trial {trial.index}: {worst:g} N·m sent after the fade of {e.cause}")
