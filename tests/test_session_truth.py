@@ -186,3 +186,71 @@ def test_a_disconnect_during_training_on_a_serial_port_aborts(tmp_path):
         later = [t for t in detail.trials if t.index >= n]
         assert len(later) <= 1 and all(t.kind.startswith("interrupted-") for t in later), later
         assert all(t.summary.get("completed") is not True for t in later)
+
+
+class _FakeStore:
+    def __init__(self) -> None:
+        self.events: list[tuple[str, str]] = []
+
+    def record_event(self, session_id, time_s, kind, cause, detail=None, trial_index=None):
+        self.events.append((kind, cause))
+
+
+class _FakeDof:
+    """What therapy._ready needs of a DOF: a supervisor that trips on every look when
+    ``trips``, and resets that are refused while ``refuse`` (a simulated runner: no waits)."""
+
+    def __init__(self, trips: bool, refuse: bool) -> None:
+        from types import SimpleNamespace
+
+        self.dof, self.trips, self.refuse = "elbow", trips, refuse
+        self.faulted = True
+        self.runner = SimpleNamespace(t_s=1.0)
+        self.looks = 0
+
+    def start_angle(self):
+        import numpy as np
+
+        self.looks += 1
+        if self.trips:
+            self.faulted = True
+        return np.array([0.5])
+
+    def new_events(self) -> list:
+        return []
+
+    def operator_reset(self) -> str | None:
+        if self.refuse:
+            return "the link is still late"
+        self.faulted = False
+        return None
+
+
+@pytest.mark.parametrize(
+    ("trips", "refuse", "words", "resets"),
+    [(False, True, "3 resets were refused", 0), (True, False, "faulted again", 3)],
+)
+def test_the_operator_gives_up_after_three_tries(trips, refuse, words, resets):
+    """A cause that persists (refused resets) or a fault that comes back at once after each
+    reset: the session is given up after RESET_TRIES, never an endless loop."""
+    from asneeded.session.errors import SessionAbortedError
+    from asneeded.session.therapy import RESET_TRIES, _ready
+
+    store, d = _FakeStore(), _FakeDof(trips, refuse)
+    with pytest.raises(SessionAbortedError, match=words) as info:
+        _ready(store, 1, 0, d, None)  # type: ignore[arg-type]
+    assert info.value.cause == "FAULT_PERSISTS"
+    assert store.events.count(("supervisor", "reset refused")) == (RESET_TRIES if refuse else 0)
+    assert store.events.count(("supervisor", "operator reset")) == resets
+    assert d.looks <= 2 * RESET_TRIES + 2
+
+
+def test_a_stop_request_names_its_signal_before_a_movement():
+    from asneeded.session.errors import StopRequest
+    from asneeded.session.therapy import _ready
+
+    stop = StopRequest()
+    stop.request("SIGTERM")
+    with pytest.raises(Exception, match=r"operator stopped the session \(SIGTERM\)") as info:
+        _ready(_FakeStore(), 1, 0, _FakeDof(False, False), stop)  # type: ignore[arg-type]
+    assert (info.value.cause, info.value.signal) == ("OPERATOR_STOP", "SIGTERM")

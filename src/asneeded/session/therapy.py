@@ -354,8 +354,10 @@ def _ready(
     store: Store, session_id: int, index: int, d: _Dof, stop: threading.Event | None
 ) -> float:
     """Before a movement: the operator's stop honoured, the robot reset if it faulted (only once
-    the cause is gone, :data:`RESET_TRIES` tries), the start angle (rad) finite."""
+    the cause is gone, :data:`RESET_TRIES` refused tries; as many resets that fault again at once
+    also give up), the start angle (rad) finite."""
     refused: list[str] = []
+    resets = 0
     while True:
         if stop is not None and stop.is_set():
             raise stopped(stop)
@@ -371,11 +373,17 @@ def _ready(
                 f"({refused[-1]})",
                 "FAULT_PERSISTS",
             )
+        if resets >= RESET_TRIES:  # each reset done, and the robot faulted again at once
+            raise SessionAbortedError(
+                f"the {d.dof} robot faulted again right after each of {RESET_TRIES} resets",
+                "FAULT_PERSISTS",
+            )
         why = d.operator_reset()
         _record_events(store, session_id, index, d)
         t = d.runner.t_s
         if why is None and not d.faulted:
             store.record_event(session_id, t, "supervisor", "operator reset", trial_index=index)
+            resets += 1
             continue
         why = why or "a fault is still latched"
         refused.append(why)
