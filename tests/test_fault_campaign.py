@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from asneeded.store import Store
+from asneeded.store import Store, StoreError
 
 FULL = os.environ.get("ASNEEDED_FAULT_CAMPAIGN", "").lower() == "full"
 
@@ -310,11 +310,14 @@ def test_killing_the_emulator_from_outside(tmp_path: Path, where: str) -> None:
         while time.monotonic() < deadline and proc.poll() is None and not killed:
             time.sleep(0.05)
             targets = [emulator.pid] if emulator is not None else _children(proc.pid)
-            if not targets or not (tmp_path / "s.db").exists():
+            if not targets:
                 continue
-            with Store(tmp_path / "s.db") as store:
-                sessions = store.list_sessions()
-                n = len(store.get_session(sessions[0].id).trials) if sessions else 0
+            try:
+                with Store(tmp_path / "s.db", create=False) as store:  # a reader
+                    sessions = store.list_sessions()
+                    n = len(store.get_session(sessions[0].id).trials) if sessions else 0
+            except StoreError:  # not there yet, or not yet a store
+                continue
             if n >= 7:  # calibration, evaluation and a training movement kept: training goes on
                 for pid in targets:
                     os.kill(pid, 9)

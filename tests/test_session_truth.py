@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from asneeded.store import Store
+from asneeded.store import Store, StoreError
 from clitools import run_cli
 
 SHORT = (
@@ -84,14 +84,19 @@ def _wait_for_trials(db: Path, n: int, proc: subprocess.Popen, timeout_s: float 
     """Wait until the running session has at least ``n`` trials; their number."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and proc.poll() is None:
-        if db.exists():
-            with Store(db) as store:
+        try:
+            with Store(db, create=False) as store:  # a reader, as `sessions list`
                 sessions = store.list_sessions()
                 count = len(store.get_session(sessions[-1].id).trials) if sessions else 0
-            if count >= n:
-                return count
+        except StoreError:  # not there yet, or not yet a store
+            count = 0
+        if count >= n:
+            return count
         time.sleep(0.05)
-    raise AssertionError(f"the session did not reach {n} trials: {proc.poll()}")
+    if proc.poll() is not None:
+        _, err = proc.communicate()
+        raise AssertionError(f"the session ended (exit {proc.returncode}) before {n} trials: {err}")
+    raise AssertionError(f"the session did not reach {n} trials within {timeout_s:g} s")
 
 
 @pytest.mark.parametrize(
