@@ -51,9 +51,9 @@ class StopRequest(threading.Event):
         self.set()
 
 
-def stopped(stop: threading.Event | None) -> SessionAbortedError:
+def stopped(stop: StopRequest | None) -> SessionAbortedError:
     """The abort of a session its operator stopped (the signal named when a signal asked)."""
-    reason = getattr(stop, "reason", "operator")
+    reason = stop.reason if stop is not None else "operator"
     signal = reason if reason.startswith("SIG") else None
     why = "the operator stopped the session" + (f" ({signal})" if signal else "")
     return SessionAbortedError(why, "OPERATOR_STOP", signal=signal)

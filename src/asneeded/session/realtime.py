@@ -28,11 +28,10 @@ A movement ends early (``MovementResult.ended_by``) when the device's link is lo
 read or write failed, the device's process died; once the watchdog has tripped and faded), when
 a powered movement's supervisor has latched a fault on every unit and faded to zero ("fault":
 the robot is off; nothing is gained by running on; an unpowered movement goes on measuring),
-when the operator asked to stop
-(``stop_request`` set: an operator stop with its fade, "stopped"), or, paced by the device, when
-no sample has come for :data:`SILENT_END_S`, or the movement has taken twice its duration plus
-a second of wall time ("silent"). So no movement takes longer than its
-duration, or one second of silence, whatever the device does.
+when the operator asked to stop (``stop_request`` set: an operator stop with its fade,
+"stopped"), or, paced by the device, when no sample has come for :data:`SILENT_END_S`, or the
+movement has taken twice its duration plus a second of wall time ("silent"). So no movement
+takes much longer than its duration, whatever the device does.
 
 Between movements, :meth:`RealtimeRunner.operator_reset` is the simulated operator: it resets
 only once the cause is gone (the link within the watchdog's budget for
@@ -62,7 +61,7 @@ from asneeded._validation import ParameterError
 from asneeded.control.base import Observation, TrialSpec
 from asneeded.devices.base import Device
 from asneeded.models.joint_patient import CURSOR_ROWS
-from asneeded.session.errors import DeviceLostError
+from asneeded.session.errors import DeviceLostError, StopRequest
 from asneeded.session.runner import MovementResult
 from asneeded.session.sim_loop import RECORD_ROWS
 from asneeded.session.supervisor import (
@@ -236,8 +235,7 @@ class RealtimeRunner:
         self.error: BaseException | None = None
         #: Set (from any thread, e.g. a signal handler) to stop: the movement in progress ends
         #: with an operator stop and its fade (``ended_by`` "stopped").
-        self.stop_request = threading.Event()
-        self.stop_reason = "operator"
+        self.stop_request = StopRequest()
 
     def link_lost(self) -> str | None:
         """Why the device's link is gone (a read or write failed), or None while it is up."""
@@ -535,8 +533,7 @@ class RealtimeRunner:
                 box["problem"] = f"the device answered {k} ticks in {perf() - t0:.1f} s"
                 break
             if not stopping and self.stop_request.is_set():
-                why = getattr(self.stop_request, "reason", self.stop_reason)
-                sup.stop(why)  # an operator stop, with its fade (not an e-stop)
+                sup.stop(self.stop_request.reason)  # an operator stop, with its fade (no e-stop)
                 stopping = True
             deadline = t0 + k * dt
             if cfg.pace == "clock":

@@ -23,7 +23,6 @@ import contextlib
 import json
 import math
 import tempfile
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -43,7 +42,7 @@ from asneeded.devices.base import Device
 from asneeded.devices.sim import SimDevice, mahi_info
 from asneeded.models.joint_patient import JointPatientParams, JointPatients, JointPatientState
 from asneeded.models.joint_presets import get_preset
-from asneeded.session.errors import DeviceLostError, SessionAbortedError, stopped
+from asneeded.session.errors import DeviceLostError, SessionAbortedError, StopRequest, stopped
 from asneeded.session.events import record_supervisor_events
 from asneeded.session.protocols import (
     DOFS,
@@ -180,7 +179,7 @@ class _Dof:
         ctrl_state: dict | None,
         device: Device | None = None,
         realtime: RealtimeConfig | None = None,
-        stop: threading.Event | None = None,
+        stop: StopRequest | None = None,
     ) -> None:
         self.dof = dof
         self.patients: JointPatients | None = None
@@ -204,6 +203,7 @@ class _Dof:
             watchdog_timeout_s=cfg.watchdog_timeout_s,
         )
         self.supervisor = SafetySupervisor(limits)
+        self._seen = 0  # supervisor events already recorded (new_events)
         self.rom = (float(params.rom_min_rad[0]), float(params.rom_max_rad[0]))
         if cfg.controller == "aan":
             self.controller: AANController | STController = AANController(
@@ -270,7 +270,7 @@ class _Dof:
         """The supervisor's events since the last call: a movement's, or those of the idle
         ticks and resets between movements (so a fault is an event wherever it happens)."""
         events = self.supervisor.events
-        seen, self._seen = getattr(self, "_seen", 0), len(events)
+        seen, self._seen = self._seen, len(events)
         return events[seen:]
 
     def operator_reset(self) -> str | None:
@@ -323,7 +323,7 @@ def _record_movement(
     res: MovementResult,
     extra: dict[str, Any],
     controller_state: dict[str, Any] | None,
-    stop: threading.Event | None = None,
+    stop: StopRequest | None = None,
 ) -> None:
     """Record one movement: its events, then its trial. A movement the device's loss or an
     operator stop cut short is kept as ``interrupted-<kind>`` (no controller state: it taught
@@ -350,9 +350,7 @@ def _record_movement(
         raise stopped(stop)
 
 
-def _ready(
-    store: Store, session_id: int, index: int, d: _Dof, stop: threading.Event | None
-) -> float:
+def _ready(store: Store, session_id: int, index: int, d: _Dof, stop: StopRequest | None) -> float:
     """Before a movement: the operator's stop honoured, the robot reset if it faulted (only once
     the cause is gone, :data:`RESET_TRIES` refused tries; as many resets that fault again at once
     also give up), the start angle (rad) finite."""
@@ -405,7 +403,7 @@ def _unpowered(
     outward: bool,
     duration_s: float,
     rom: float,
-    stop: threading.Event | None = None,
+    stop: StopRequest | None = None,
 ) -> MovementResult:
     """One movement with the robot unpowered (calibration, evaluation), recorded as a trial."""
     spec = TrialSpec(_ready(store, session_id, index, d, stop), target, outward, rom)
@@ -442,7 +440,7 @@ def run_session(
     device: DeviceFactory | None = None,
     realtime: RealtimeConfig | None = None,
     preset: str | None = None,
-    stop: threading.Event | None = None,
+    stop: StopRequest | None = None,
 ) -> SessionReport:
     """Run one session of the programme for a stored (virtual) patient; return its report.
 
@@ -507,7 +505,7 @@ def _run_session(
     realtime: RealtimeConfig | None,
     states_dir: Path,
     seeded: dict[str, str],
-    stop: threading.Event | None,
+    stop: StopRequest | None,
     created: list[str],
 ) -> SessionReport:
     if patient_code is not None:
@@ -649,7 +647,7 @@ def _run_dof(
     per_dof_s: float,
     rep: DofReport,
     on_movement: Callable[[str, int], None] | None,
-    stop: threading.Event | None,
+    stop: StopRequest | None,
 ) -> int:
     """One DOF's blocks: calibration, evaluation, training; returns the next trial index."""
     p = cfg.protocol
@@ -746,7 +744,7 @@ def run_programme(
     on_movement: Callable[[str, int], None] | None = None,
     device: DeviceFactory | None = None,
     realtime: RealtimeConfig | None = None,
-    stop: threading.Event | None = None,
+    stop: StopRequest | None = None,
 ) -> list[SessionReport]:
     """Run ``sessions`` sessions for a new patient of ``preset`` (or a stored patient).
 
