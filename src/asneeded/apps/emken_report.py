@@ -73,6 +73,7 @@ def write_experiment(result: ExperimentResult, out_dir: str | Path) -> list[Path
             "c_R": float(result.gains.c_r[0]),
         },
         "effects": result.effects,
+        "direct_effect_ttest": result.ttest,
         "config": {k: v for k, v in asdict(result.config).items() if k != "subject"},
         "subject": asdict(result.config.subject),
     }

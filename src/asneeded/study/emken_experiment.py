@@ -3,14 +3,16 @@
 A healthy virtual walker with known parameters adapts to an upward viscous force field on the
 shank. The field force on a step is its gain (N·s/m) times the forward swing velocity of the shank
 (``swing_velocity_m_s``, default 1.0 m/s: a documented choice, the paper does not print it). Step
-heights carry Gaussian measurement noise.
+heights carry Gaussian measurement noise, by default ``PAPER_NOISE_CM`` = 0.745 cm, which gives the
+baseline regression the paper's R² = 0.68 (it was 0.1 cm, R² 0.99, until the consistent IV
+estimator existed: OLS is badly biased at the paper's noise).
 
 Baseline experiment: 50 null; 200 null with 30 randomly spaced single-step catch trials of random
 gain 17-71 N·s/m; 50 in the 44 N·s/m field; 100 in the field with 15 catch trials of random gain;
 50 null. The paper calls this "500 steps in five stages", but its stages add up to 450; we run the
 stages as listed (450 steps). Catch trials are at least 3 steps apart. Eq. 2 is fitted by
-multiple linear regression, f_H, g_H, K, x_d recovered through eq. 4 and the robot gains
-derived by eq. 10.
+instrumental variables (``method="iv"``, default; ``"ols"`` is the paper's multiple linear
+regression), f_H, g_H, K, x_d recovered through eq. 4 and the robot gains derived by eq. 10.
 
 Second experiment (500 steps): 50 null, 50 field, 50 null; 200 field steps with the assist-as-needed
 robot superimposed (designed from the identified parameters), with 10 catch trials (field and robot
@@ -27,9 +29,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
+from scipy import stats
 
 from asneeded._validation import ParameterError
-from asneeded.analysis.identification import LearnerFit, identify_learner
+from asneeded.analysis.identification import DEFAULT_LAGS, METHODS, LearnerFit, identify_learner
 from asneeded.control.emken import EmkenControllerParams
 from asneeded.models.trial_learner import TrialLearnerParams
 from asneeded.study.trial_simulation import (
@@ -41,28 +44,41 @@ from asneeded.study.trial_simulation import (
 )
 
 __all__ = [
+    "PAPER_NOISE_CM",
     "ExperimentConfig",
     "ExperimentResult",
     "VirtualWalker",
     "baseline_protocol",
+    "direct_effect_ttest",
+    "measured_heights",
     "run_experiment",
     "second_protocol",
 ]
+
+
+#: Default measurement noise of the step height (SD, cm): the OLS regression of the baseline
+#: experiment then has the paper's R² = 0.68 (mean over seeds; see ``docs/emken.md``). It was
+#: 0.1 cm (R² 0.99) before identification by instrumental variables was available.
+PAPER_NOISE_CM = 0.745
 
 
 @dataclass(frozen=True)
 class VirtualWalker:
     """A virtual subject of the treadmill experiment (step height in cm, forces in N).
 
-    Defaults: a healthy walker who reduces a field's direct effect over about ten steps
-    (a0 = f_H - g_H/K = 0.77) and keeps a clear after-effect.
+    Defaults: a healthy walker who removes most of a field's direct effect (4.4 cm) over ten to
+    twenty steps, as the paper's subject did: a0 = f_H - g_H/K = 0.80 sets the pace (the excess
+    over the plateau shrinks by 0.8 a step: 11 % of it is left after ten steps, 1 % after
+    twenty), and the forgetting 1 - f_H = 0.02 sets the plateau, the fraction
+    (1 - f_H) / (1 - f_H + g_H/K) = 10 % of the direct effect that eq. 3 never removes. The
+    after-effect is then -4.0 cm. Measurement noise gives the paper's R² (``PAPER_NOISE_CM``).
     """
 
-    f_h: float = 0.92
-    g_h: float = 1.5  # N/cm
+    f_h: float = 0.98
+    g_h: float = 1.8  # N/cm
     k: float = 10.0  # N/cm
     x_d: float = 8.0  # cm
-    measurement_noise_cm: float = 0.1
+    measurement_noise_cm: float = PAPER_NOISE_CM
 
     def __post_init__(self) -> None:
         TrialLearnerParams(f_h=self.f_h, g_h=self.g_h, k=self.k, x_d=self.x_d)  # validates
@@ -72,6 +88,14 @@ class VirtualWalker:
     def params(self) -> TrialLearnerParams:
         """As learner parameters for the simulator."""
         return TrialLearnerParams(f_h=self.f_h, g_h=self.g_h, k=self.k, x_d=self.x_d)
+
+    def plateau_fraction(self) -> float:
+        """Fraction of a constant field's direct effect left after full adaptation (eq. 3).
+
+        At the fixed point of eq. 3, u = -g_H e / (1 - f_H), so K e = u + F gives
+        e = F / (K + g_H / (1 - f_H)), against the direct effect F / K.
+        """
+        return (1.0 - self.f_h) / (1.0 - self.f_h + self.g_h / self.k)
 
 
 @dataclass(frozen=True)
@@ -85,8 +109,12 @@ class ExperimentConfig:
     swing_velocity_m_s: float = 1.0
     lambda_r: float = 0.01  # cm²/N²
     seed: int = 0
+    method: str = "iv"  # identification of the baseline: "iv" (consistent) or "ols" (paper)
+    lags: int = DEFAULT_LAGS  # earlier steps' forces used as instruments by "iv"
 
     def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ParameterError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
         if not 0 < self.catch_gain_min <= self.catch_gain_max:
             raise ParameterError("catch gains must satisfy 0 < catch_gain_min <= catch_gain_max")
         for name in ("field_gain", "swing_velocity_m_s", "lambda_r"):
@@ -142,6 +170,40 @@ def second_protocol(
     return force, schedule
 
 
+def measured_heights(
+    subject: VirtualWalker, error: NDArray[np.float64], rng: np.random.Generator
+) -> NDArray[np.float64]:
+    """Measured step heights (cm): x_d + the true error + N(0, measurement noise) per step."""
+    return subject.x_d + error + rng.normal(0.0, subject.measurement_noise_cm, error.size)
+
+
+def direct_effect_ttest(error: NDArray[np.float64]) -> dict[str, object]:
+    """The paper's test of Experiment 2: assisted direct effect vs the two unassisted ones.
+
+    "the direct effect (step 150) was significantly smaller than without assistance (p < 0.03,
+    ttest comparing direct effect with robot assistance to two direct effects without robot
+    assistance)". Read literally: Student's two-sample t-test (pooled variance) of the measured
+    error on the first assisted field step (151 here, steps from 1) against the first steps of
+    the two unassisted field blocks (51 and 401); one-sided alternative "assisted is smaller"
+    is not stated, so the p value is two-sided. Samples of 1 and 2 give 1 degree of freedom;
+    the variance comes from the two unassisted values alone.
+    """
+    assisted = np.array([error[150]])
+    unassisted = np.array([error[50], error[400]])
+    res = stats.ttest_ind(assisted, unassisted, equal_var=True)
+    return {
+        "t": float(res.statistic),
+        "p": float(res.pvalue),
+        "df": int(assisted.size + unassisted.size - 2),
+        "test": "Student two-sample t-test, pooled variance, two-sided",
+        "assisted_steps": [151],
+        "unassisted_steps": [51, 401],
+        "assisted_cm": assisted.tolist(),
+        "unassisted_cm": unassisted.tolist(),
+        "paper": "p < 0.03",
+    }
+
+
 @dataclass(frozen=True)
 class ExperimentResult:
     """Both experiments: the data, the identified learner and gains, and the effects measured."""
@@ -157,6 +219,7 @@ class ExperimentResult:
     second_height: NDArray[np.float64]  # measured, cm
     predicted: TrialSimulation  # the identified model, noise-free (the theory of Fig. 6)
     effects: dict[str, float]
+    ttest: dict[str, object] = field(default_factory=dict)  # direct_effect_ttest
 
     def true_vs_identified(self) -> pd.DataFrame:
         """The virtual subject's parameters beside the identified ones."""
@@ -178,8 +241,8 @@ def run_experiment(cfg: ExperimentConfig | None = None) -> ExperimentResult:
 
     force_b = baseline_protocol(cfg, rng)
     base = simulate_trials(learner, force_b)
-    height_b = subject.x_d + base.error[0] + rng.normal(0.0, sd, force_b.size)
-    fit = identify_learner(force_b, height_b)
+    height_b = measured_heights(subject, base.error[0], rng)
+    fit = identify_learner(force_b, height_b, method=cfg.method, lags=cfg.lags)
 
     gains = EmkenControllerParams.optimal(fit.f_h, fit.g_h, fit.k, cfg.lambda_r)
     force_2, schedule = second_protocol(cfg, rng)
@@ -215,4 +278,5 @@ def run_experiment(cfg: ExperimentConfig | None = None) -> ExperimentResult:
         second_height=height_2,
         predicted=predicted,
         effects=effects,
+        ttest=direct_effect_ttest(err),
     )

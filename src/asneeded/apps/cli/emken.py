@@ -13,7 +13,12 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 from rich.text import Text
 
-from asneeded.analysis.identification import identify_learner, read_step_csv
+from asneeded.analysis.identification import (
+    DEFAULT_LAGS,
+    METHODS,
+    identify_learner,
+    read_step_csv,
+)
 from asneeded.apps.cli.options import seed_option
 from asneeded.apps.cli.paths import (
     PLOT_SUFFIXES,
@@ -24,7 +29,12 @@ from asneeded.apps.cli.paths import (
 )
 from asneeded.apps.emken_report import write_experiment, write_scenario
 from asneeded.control.emken import EmkenControllerParams
-from asneeded.study.emken_experiment import ExperimentConfig, VirtualWalker, run_experiment
+from asneeded.study.emken_experiment import (
+    PAPER_NOISE_CM,
+    ExperimentConfig,
+    VirtualWalker,
+    run_experiment,
+)
 from asneeded.study.emken_scenarios import (
     SCENARIOS,
     TOLERABLE_ERROR,
@@ -166,9 +176,22 @@ def scenarios() -> None:
     console.print(table)
 
 
+IdentifyMethod = StrEnum("IdentifyMethod", {m: m for m in METHODS})
+
+_METHOD_HELP = (
+    "ols: the paper's multiple linear regression (biased when the step height is noisy, since "
+    "it is also a regressor); iv: instrumental variables (LIML) with the earlier steps' field "
+    "forces as instruments, consistent under measurement noise."
+)
+
+
 @app.command("identify")
 def identify(
     csv: Path = typer.Argument(..., help="CSV with the columns step,field_force,step_height."),
+    method: IdentifyMethod = typer.Option(IdentifyMethod.iv, "--method", help=_METHOD_HELP),
+    lags: int = typer.Option(
+        DEFAULT_LAGS, "--lags", min=1, help="iv: earlier steps whose forces are instruments."
+    ),
     lambda_r: float = typer.Option(0.01, "--lambda-r", help="Force weight λ_R for eq. 10."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
     allow_unstable: bool = typer.Option(
@@ -180,59 +203,93 @@ def identify(
     """Fit the learner of eq. 2 to catch-trial data (sect. VI) and derive the robot gains (eq. 10).
 
     Field force in N; step height in any length unit (K comes out in N per that unit, x_d in it).
-    Gains that fail Observation 1 or 2 are refused as by ``emken simulate`` (exit 2) unless
-    ``--allow-unstable``.
+    The 95 % intervals of f_H, g_H, K and x_d are by the delta method. Gains that fail
+    Observation 1 or 2 are refused as by ``emken simulate`` (exit 2) unless ``--allow-unstable``.
     """
     step, force, height = read_step_csv(input_file(csv, "CSV"))
-    fit = identify_learner(force, height, step=step)
+    fit = identify_learner(force, height, step=step, method=method.value, lags=lags)
     # the check of `emken simulate`: refused unless the user insists
     gains = EmkenControllerParams.optimal(
         fit.f_h, fit.g_h, fit.k, lambda_r, allow_unstable=allow_unstable
     )
-    values = {
-        "f_H": fit.f_h,
-        "g_H": fit.g_h,
-        "K": fit.k,
-        "x_d": fit.x_d,
+    values: dict[str, object] = {"method": fit.method, "n": fit.n_pairs}
+    for key, name in (("f_H", "f_h"), ("g_H", "g_h"), ("K", "k"), ("x_d", "x_d")):
+        values[key] = getattr(fit, name)
+        values[f"{key}_ci95"] = list(getattr(fit, f"{name}_ci95"))
+    values |= {
         "r2": fit.r2,
+        "r2_ols": fit.r2_ols,
+        "lags": fit.lags,
+        "first_stage_f": fit.first_stage_f if np.isfinite(fit.first_stage_f) else None,
         "f_R": float(gains.f_r[0]),
         "g_R": float(gains.g_r[0]),
         "c_R": float(gains.c_r[0]),
     }
+    weak = fit.method == "iv" and fit.first_stage_f < 10
     if as_json:
         typer.echo(json.dumps(values))
-        return
-    table = Table("parameter", "value", title=f"identified learner ({fit.n_pairs} step pairs)")
-    for key, value in values.items():
-        table.add_row(key, f"{value:.6g}")
-    console.print(table)
-    if not gains.assist_as_needed:
-        console.print(
-            Text.assemble(
-                ("warning:", "bold yellow"),
-                " the derived gains are not assist-as-needed: ",
-                gains.describe(),
-            )
+    else:
+        title = f"identified learner ({fit.method}, {fit.n_pairs} step pairs)"
+        table = Table("parameter", "value", "95 % interval", title=title)
+        for key in ("f_H", "g_H", "K", "x_d"):
+            low, high = values[f"{key}_ci95"]  # type: ignore[misc]
+            table.add_row(key, f"{values[key]:.6g}", f"[{low:.4g}, {high:.4g}]")
+        table.add_row("R²", f"{fit.r2:.4g}", "")
+        if fit.method == "iv":
+            table.add_row("R² of OLS", f"{fit.r2_ols:.4g}", "")
+            table.add_row("first-stage F", f"{fit.first_stage_f:.4g}", f"{fit.lags} lags")
+        for key in ("f_R", "g_R", "c_R"):
+            table.add_row(key, f"{values[key]:.6g}", "")
+        console.print(table)
+    if weak:
+        typer.echo(
+            f"warning: weak instruments (first-stage F = {fit.first_stage_f:.3g} < 10): the IV "
+            "estimates and intervals are unreliable; record more catch trials.",
+            err=True,
         )
+    if not gains.assist_as_needed:
+        message = "warning: the derived gains are not assist-as-needed: " + gains.describe()
+        if as_json:
+            typer.echo(message, err=True)
+        else:
+            console.print(
+                Text.assemble(
+                    ("warning:", "bold yellow"),
+                    " the derived gains are not assist-as-needed: ",
+                    gains.describe(),
+                )
+            )
 
 
-def _run_experiment(out: Path, seed: int, noise: float, lambda_r: float) -> None:
+def _run_experiment(
+    out: Path, seed: int, noise: float, lambda_r: float, method: str = "iv"
+) -> None:
     cfg = ExperimentConfig(
-        subject=VirtualWalker(measurement_noise_cm=noise), lambda_r=lambda_r, seed=seed
+        subject=VirtualWalker(measurement_noise_cm=noise),
+        lambda_r=lambda_r,
+        seed=seed,
+        method=method,
     )
     result = run_experiment(cfg)
+    fit = result.fit
     table = Table(
         "parameter",
         "true",
         "identified",
+        "95 % interval",
         "relative error",
-        title=f"identification (R² = {result.fit.r2:.3f})",
+        title=(
+            f"identification by {fit.method} (R² of the paper's OLS regression = "
+            f"{fit.r2_ols:.3f}; paper: 0.68)"
+        ),
     )
     for name, row in result.true_vs_identified().iterrows():
+        low, high = getattr(fit, f"{_FIT_NAME[str(name)]}_ci95")
         table.add_row(
             str(name),
             f"{row['true']:.4g}",
             f"{row['identified']:.4g}",
+            f"[{low:.4g}, {high:.4g}]",
             f"{row['relative_error']:+.2%}",
         )
     console.print(table)
@@ -243,19 +300,37 @@ def _run_experiment(out: Path, seed: int, noise: float, lambda_r: float) -> None
     for key, value in result.effects.items():
         eff.add_row(key, f"{value:.3f}")
     console.print(eff)
+    tt = result.ttest
+    console.print(
+        f"t-test of the direct effects ({tt['test']}): assisted step(s) {tt['assisted_steps']} "
+        f"vs unassisted {tt['unassisted_steps']}: t = {tt['t']:.3f}, df = {tt['df']}, "
+        f"p = {tt['p']:.3g} (paper: {tt['paper']})",
+        markup=False,
+        highlight=False,
+    )
     for path in write_experiment(result, out):
         console.print(f"wrote {path}", markup=False, highlight=False)
+
+
+_FIT_NAME = {"f_H": "f_h", "g_H": "g_h", "K": "k", "x_d": "x_d"}
 
 
 @app.command("experiment")
 def experiment(
     out: Path = typer.Option(Path("emken-experiment"), help="Folder for CSVs and figures."),
     seed: int = seed_option("Random seed of catch trials and noise."),
-    noise: float = typer.Option(0.1, help="Measurement noise of step height, SD in cm."),
+    noise: float = typer.Option(
+        PAPER_NOISE_CM,
+        help=(
+            "Measurement noise of step height, SD in cm (default: the paper's R² of 0.68; "
+            "it was 0.1 before the iv estimator)."
+        ),
+    ),
     lambda_r: float = typer.Option(0.01, "--lambda-r", help="Force weight λ_R (cm²/N²)."),
+    method: IdentifyMethod = typer.Option(IdentifyMethod.iv, "--method", help=_METHOD_HELP),
 ) -> None:
     """Both experiments of sect. VI on a virtual walker: identify, then assist as needed."""
-    _run_experiment(output_folder(out, "--out"), seed, noise, lambda_r)
+    _run_experiment(output_folder(out, "--out"), seed, noise, lambda_r, method.value)
 
 
 @app.command("demo")
@@ -274,7 +349,7 @@ def demo(
             progress.advance(task)
     for result in results:
         console.print(_summary_table(result))
-    _run_experiment(out / "experiment", seed=0, noise=0.1, lambda_r=0.01)
+    _run_experiment(out / "experiment", seed=0, noise=PAPER_NOISE_CM, lambda_r=0.01)
     console.print(
         Text.assemble(
             ("done:", "bold green"),
