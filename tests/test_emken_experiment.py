@@ -9,6 +9,7 @@ from asneeded._validation import ParameterError
 from asneeded.control.emken import optimal_gains
 from asneeded.study.emken_experiment import (
     BASELINE_STEPS,
+    PAPER_NOISE_CM,
     ExperimentConfig,
     VirtualWalker,
     baseline_protocol,
@@ -16,12 +17,6 @@ from asneeded.study.emken_experiment import (
     second_protocol,
 )
 from asneeded.study.trial_simulation import ROBOT_CATCH, ROBOT_ON
-
-# Tolerances at 0.1 cm measurement noise (sd), measured over 300 seeds: the largest relative
-# errors were f_H 2.2 %, g_H 16.6 %, K 1.8 %, x_d 0.5 %. (OLS on a noisy regressor x_i is
-# attenuated, which g_H = K (f_H - a0), a small difference, feels most.)
-TOLERANCE_AT_0_1_CM = {"f_H": 0.03, "g_H": 0.20, "K": 0.03, "x_d": 0.01}
-
 
 def test_protocols_match_the_paper():
     cfg = ExperimentConfig()
@@ -61,24 +56,76 @@ def test_noise_free_identification_is_exact():
     np.testing.assert_allclose(res.predicted.error[0], res.second.error[0], atol=1e-9)
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_identification_within_tolerance_at_stated_noise(seed):
-    res = run_experiment(
-        ExperimentConfig(subject=VirtualWalker(measurement_noise_cm=0.1), seed=seed)
-    )
-    rel = res.true_vs_identified()["relative_error"].abs()
-    for name, tol in TOLERANCE_AT_0_1_CM.items():
-        assert rel[name] < tol, (name, rel[name])
-    assert 0.98 < res.fit.r2 < 1.0
+def test_default_noise_gives_the_paper_r2_and_iv_identification():
+    # The default measurement noise is the paper's (R^2 = 0.68 of the OLS regression), and the
+    # experiment identifies by IV; OLS at that noise is far off (g_H about 2.7x).
+    assert VirtualWalker().measurement_noise_cm == PAPER_NOISE_CM
+    r2, g_ols, g_iv = [], [], []
+    for seed in range(12):
+        iv = run_experiment(ExperimentConfig(seed=seed))
+        ols = run_experiment(ExperimentConfig(seed=seed, method="ols"))
+        assert iv.fit.method == "iv" and ols.fit.method == "ols"
+        r2.append(ols.fit.r2)
+        g_ols.append(ols.fit.g_h)
+        g_iv.append(iv.fit.g_h)
+    assert np.mean(r2) == pytest.approx(0.68, abs=0.03)
+    assert np.mean(g_ols) > 2.0 * VirtualWalker().g_h
+    assert np.mean(g_iv) == pytest.approx(VirtualWalker().g_h, rel=0.25)  # SD/sqrt(12) ~ 6 %
+
+
+def test_the_walker_adapts_as_the_paper_describes():
+    # "a large step height error, but then reduced the error with practice over the next ten
+    # to twenty steps": noise-free, the first field step is F/K = 4.4 cm; the excess over the
+    # plateau shrinks by a0 = f_H - g_H/K per step and the plateau is the fixed point of eq. 3.
+    walker = VirtualWalker(measurement_noise_cm=0.0)
+    err = run_experiment(ExperimentConfig(subject=walker)).second_height - walker.x_d
+    direct = 44.0 / walker.k
+    plateau = 44.0 / (walker.k + walker.g_h / (1 - walker.f_h))  # K e = u + F, u = -g e/(1-f)
+    assert err[50] == pytest.approx(direct)
+    assert walker.plateau_fraction() == pytest.approx(plateau / direct)
+    a0 = walker.f_h - walker.g_h / walker.k
+    for n in (1, 10, 20):
+        assert err[50 + n] == pytest.approx(plateau + (direct - plateau) * a0**n, rel=1e-9)
+    assert err[60] < 0.25 * direct  # "reduced ... over the next ten"
+    assert err[70] < 0.12 * direct  # "... to twenty steps": mostly gone
+    assert err[99] < 0.11 * direct  # at most the 10 % plateau is kept for good
+    assert err[100] < -0.8 * direct  # a clear after-effect when the field is removed
+
+
+def test_direct_effect_ttest_is_the_pooled_student_test():
+    # By hand: samples {e151} and {e51, e401}; pooled variance = variance of the two
+    # unassisted values (1 dof); t = (m1 - m2) / (s sqrt(1/1 + 1/2)); p from t with 1 dof,
+    # whose distribution is Cauchy: p = 1 - 2 atan(|t|) / pi.
+    res = run_experiment(ExperimentConfig(seed=4))
+    err = res.second_height - res.config.subject.x_d
+    a, b1, b2 = err[150], err[50], err[400]
+    s = abs(b1 - b2) / np.sqrt(2)
+    t = (a - (b1 + b2) / 2) / (s * np.sqrt(1 + 1 / 2))
+    tt = res.ttest
+    assert tt["df"] == 1
+    assert tt["assisted_steps"] == [151] and tt["unassisted_steps"] == [51, 401]
+    assert tt["t"] == pytest.approx(t, rel=1e-9)
+    assert tt["p"] == pytest.approx(1 - 2 * np.arctan(abs(t)) / np.pi, rel=1e-9)
 
 
 def test_assistance_shrinks_the_direct_effect_but_keeps_the_aftereffect():
-    res = run_experiment(ExperimentConfig(seed=2))
+    # noise-free, so the comparison is of the walker, not of one draw of noise
+    walker = VirtualWalker(measurement_noise_cm=0.0)
+    res = run_experiment(ExperimentConfig(subject=walker, seed=2))
     eff = res.effects
     unassisted = np.mean(
         [eff["direct_effect_no_assist_step51_cm"], eff["direct_effect_no_assist_step401_cm"]]
     )
-    assert eff["direct_effect_assisted_step151_cm"] < 0.7 * unassisted
+    # first assisted step (eq. 9 with R_150 = 0, I_150 = 0, I_151 = F):
+    # R = -g_R K e_150 - c_R F, g_R = (f_H - g_H/K) c_R, c_R = 1/(λ K² + 1), and K e = u + F + R
+    c_r = 1 / (0.01 * walker.k**2 + 1)
+    g_r = (walker.f_h - walker.g_h / walker.k) * c_r
+    u = res.second.muscle_force[0, 150]
+    e150 = res.second.error[0, 149]
+    robot = -g_r * walker.k * e150 - c_r * 44.0
+    assisted = eff["direct_effect_assisted_step151_cm"]
+    assert assisted == pytest.approx((u + 44.0 + robot) / walker.k, rel=1e-9)
+    assert assisted < 0.6 * unassisted
     # after-effects (field removed) exist with and without assistance, and are comparable
     assert eff["aftereffect_step101_cm"] < -1.0
     assert eff["aftereffect_catch_trials_mean_cm"] < -1.0
@@ -96,5 +143,7 @@ def test_experiment_config_validation():
         ExperimentConfig(catch_gain_min=80)
     with pytest.raises(ParameterError, match="swing_velocity_m_s"):
         ExperimentConfig(swing_velocity_m_s=0)
+    with pytest.raises(ParameterError, match="method must be one of ols, iv"):
+        ExperimentConfig(method="gmm")
     with pytest.raises(ParameterError, match=r"f_h must be in"):
         VirtualWalker(f_h=1.5)

@@ -220,8 +220,15 @@ def test_as_dict_plain_types_and_frozen():
     fit = identify_learner(list(force), list(heights))
     d = fit.as_dict()
     assert set(d) == {f.name for f in dataclasses.fields(LearnerFit)}
-    assert type(d["n_pairs"]) is int
-    assert all(type(v) is float for name, v in d.items() if name != "n_pairs")
+    assert type(d["n_pairs"]) is int and type(d["lags"]) is int
+    assert d["method"] == "ols"
+    for name, v in d.items():
+        if name.endswith("_ci95"):
+            assert type(v) is list and [type(x) for x in v] == [float, float]
+        elif name == "first_stage_f":
+            assert v is None  # OLS has no first stage
+        elif name not in ("n_pairs", "lags", "method"):
+            assert type(v) is float, name
     assert d["k"] == fit.k
     with pytest.raises(dataclasses.FrozenInstanceError):
         fit.k = 1.0  # type: ignore[misc]
@@ -239,7 +246,7 @@ def test_identifier_fit_sets_attributes_and_returns_self():
         est.fit_.x_d,
         est.fit_.r2,
     )
-    assert repr(est) == "LearnerIdentifier()"
+    assert repr(est) == "LearnerIdentifier(method='ols', lags=5)"
 
 
 def test_predict_reproduces_noise_free_data():
@@ -480,3 +487,113 @@ def test_read_step_csv_missing_file(tmp_path):
 def test_read_step_csv_directory(tmp_path):
     with pytest.raises(IdentificationError, match="is a directory"):
         read_step_csv(tmp_path)
+
+
+# --- errors in variables: the IV estimator at the paper's noise ---------------------------------
+
+# The default virtual walker (study/emken_experiment.py) and the noise that gives the paper's
+# R^2 of 0.68; the data come from this file's own generator (eq. 3 + spring, not the simulator).
+WALKER = {"f_h": 0.98, "g_h": 1.8, "k": 10.0, "x_d": 8.0}
+PAPER_NOISE = 0.745  # cm
+
+
+def test_paper_noise_gives_the_paper_r2():
+    r2 = [identify_learner(*make_record(s, PAPER_NOISE, **WALKER)[1:]).r2 for s in range(40)]
+    assert np.mean(r2) == pytest.approx(0.68, abs=0.02)  # paper: R^2 = 0.68
+
+
+def test_iv_is_unbiased_and_ols_is_not_at_the_paper_noise():
+    # 100 seeds: at the paper's noise the IV spread is (f_H, g_H, K, x_d) ~ (0.008, 0.38, 0.33,
+    # 0.06), so two standard errors of the mean are ~ (0.0016, 0.075, 0.067, 0.012), while the
+    # OLS biases (-0.12, +3.1, +1.5, -0.2) are 40-80 such errors away: the test can fail. A
+    # remaining O(1/n) bias of the nonlinear K = 1/b0 (~ K (SE_K / K)^2 = 0.011 N/cm) is far
+    # below 2 SE at this count. 100 fits take ~1 s.
+    n = 100
+    est = {m: [] for m in ("ols", "iv")}
+    for seed in range(n):
+        _, force, heights = make_record(1000 + seed, PAPER_NOISE, **WALKER)
+        for method in est:
+            fit = identify_learner(force, heights, method=method)
+            est[method].append([fit.f_h, fit.g_h, fit.k, fit.x_d])
+    true = np.array([WALKER[p] for p in ("f_h", "g_h", "k", "x_d")])
+    for method, values in est.items():
+        values = np.asarray(values)
+        bias = values.mean(axis=0) - true
+        se = values.std(axis=0, ddof=1) / np.sqrt(n)
+        if method == "iv":
+            assert np.all(np.abs(bias) < 2 * se), (bias, se)
+        else:
+            assert np.all(np.abs(bias) > 10 * se), (bias, se)
+
+
+def test_iv_intervals_cover_the_true_values():
+    # 95 % intervals over 200 seeds: a correct interval covers 190 +- 6 (binomial SD 3.1);
+    # 176-198 is the 90-98 % target. OLS, biased, covers g_H almost never.
+    n = 200
+    hits = {m: np.zeros(4, dtype=int) for m in ("ols", "iv")}
+    true = [WALKER[p] for p in ("f_h", "g_h", "k", "x_d")]
+    for seed in range(n):
+        _, force, heights = make_record(5000 + seed, PAPER_NOISE, **WALKER)
+        for method in hits:
+            fit = identify_learner(force, heights, method=method)
+            cis = (fit.f_h_ci95, fit.g_h_ci95, fit.k_ci95, fit.x_d_ci95)
+            hits[method] += [lo <= t <= hi for (lo, hi), t in zip(cis, true, strict=True)]
+    assert np.all((hits["iv"] >= 0.90 * n) & (hits["iv"] <= 0.98 * n)), hits["iv"]
+    assert hits["ols"][1] < 0.1 * n
+
+
+def test_iv_noise_free_recovery_is_exact():
+    _, force, heights = make_record(3, **WALKER)
+    fit = identify_learner(force, heights, method="iv")
+    assert fit.method == "iv" and fit.lags == 5
+    assert_recovers(fit, **WALKER)
+    assert fit.n_pairs == force.size - 1 - 5  # each pair needs the 5 steps before it
+
+
+def test_iv_intervals_are_the_delta_method_of_the_coefficients():
+    # Independent check of the Jacobian by finite differences of the eq. 4 inversion.
+    _, force, heights = make_record(8, PAPER_NOISE, **WALKER)
+    fit = identify_learner(force, heights, method="iv")
+
+    def inverse(a0, b1, b0, c0):
+        return np.array([-b1 / b0, (-b1 / b0 - a0) / b0, 1 / b0, c0 / (1 - a0)])
+
+    coef = np.array([fit.a0, fit.b1, fit.b0, fit.c0])
+    ses = np.array([fit.f_h_se, fit.g_h_se, fit.k_se, fit.x_d_se])
+    for value, se, (lo, hi) in zip(
+        inverse(*coef), ses, (fit.f_h_ci95, fit.g_h_ci95, fit.k_ci95, fit.x_d_ci95), strict=True
+    ):
+        assert lo < value < hi
+        assert (hi - lo) / 2 == pytest.approx(se * 1.9654, rel=2e-3)  # t(0.975, ~440 dof)
+    # the intervals of g_H and K are wide only as the coefficient spread implies: a +1 SE step
+    # in b0 moves K by about K^2 b0_se (chain rule), which the delta SE of K must contain
+    assert fit.k_se >= 0.5 * fit.k**2 * fit.b0_se
+
+
+def test_iv_skips_gaps_and_needs_earlier_steps():
+    step, force, heights = make_record(4, **WALKER)
+    keep = np.setdiff1d(np.arange(force.size), [100, 260, 330])
+    fit = identify_learner(force[keep], heights[keep], step=step[keep], method="iv", lags=3)
+    assert_recovers(fit, **WALKER)
+    # 449 pairs; each gap removes its pair(s) and the 3 pairs after it
+    assert fit.n_pairs == force.size - 1 - 3 - 3 * (2 + 3)
+
+
+def test_iv_bad_method_and_lags():
+    _, force, heights = make_record(0)
+    with pytest.raises(IdentificationError, match="unknown identification method 'gmm'"):
+        identify_learner(force, heights, method="gmm")
+    for lags in (0, -1, 1.5, True):
+        with pytest.raises(IdentificationError, match="lags must be a whole number"):
+            identify_learner(force, heights, method="iv", lags=lags)
+
+
+def test_iv_too_few_rows_and_collinear_instruments():
+    _, force, heights = make_record(0, 0.5)
+    with pytest.raises(IdentificationError, match=r"at least 16 pairs .* by iv"):
+        identify_learner(force[240:260], heights[240:260], method="iv")
+    # a field that is switched on once and stays: the earlier forces are all equal to the
+    # current ones after the onset, and the catch-trial check refuses it first
+    flat = np.r_[np.zeros(100), np.full(100, 44.0)]
+    with pytest.raises(IdentificationError, match="catch trials"):
+        identify_learner(flat, 8 + flat / 10, method="iv")

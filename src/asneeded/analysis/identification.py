@@ -122,7 +122,7 @@ class LearnerFit:
         f_h_ci95, g_h_ci95, k_ci95, x_d_ci95: 95 % confidence intervals (low, high).
         lags: earlier steps' forces used as instruments (0 for OLS).
         first_stage_f: F statistic of the excluded instruments in the first stage (regressing
-            y_i on all instruments); below 10 the instruments are weak. NaN for OLS.
+            y_i on all instruments); below 10 the instruments are weak. None for OLS.
     """
 
     f_h: float
@@ -150,7 +150,7 @@ class LearnerFit:
     k_ci95: tuple[float, float] = (float("nan"), float("nan"))
     x_d_ci95: tuple[float, float] = (float("nan"), float("nan"))
     lags: int = 0
-    first_stage_f: float = float("nan")
+    first_stage_f: float | None = None
 
     def as_dict(self) -> dict[str, float | int | str | list[float]]:
         """The fit as plain Python types: floats, ``n_pairs``/``lags`` int, ``method`` str,
@@ -161,6 +161,8 @@ class LearnerFit:
                 out[name] = int(value)
             elif name == "method":
                 out[name] = str(value)
+            elif value is None:
+                out[name] = None  # type: ignore[assignment]
             elif name.endswith("_ci95"):
                 out[name] = [float(v) for v in value]
             else:
@@ -403,7 +405,7 @@ def identify_learner(
     r2_ols = 1.0 - rss_ols / tss
     dof = n_pairs - 4
 
-    first_stage_f = float("nan")
+    first_stage_f: float | None = None
     if method == "ols":
         k_class = 0.0
         proj = scaled  # the regressors are their own instruments

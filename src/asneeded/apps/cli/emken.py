@@ -220,12 +220,12 @@ def identify(
         "r2": fit.r2,
         "r2_ols": fit.r2_ols,
         "lags": fit.lags,
-        "first_stage_f": fit.first_stage_f if np.isfinite(fit.first_stage_f) else None,
+        "first_stage_f": fit.first_stage_f,
         "f_R": float(gains.f_r[0]),
         "g_R": float(gains.g_r[0]),
         "c_R": float(gains.c_r[0]),
     }
-    weak = fit.method == "iv" and fit.first_stage_f < 10
+    weak = fit.first_stage_f is not None and fit.first_stage_f < 10
     if as_json:
         typer.echo(json.dumps(values))
     else:
@@ -235,7 +235,7 @@ def identify(
             low, high = values[f"{key}_ci95"]  # type: ignore[misc]
             table.add_row(key, f"{values[key]:.6g}", f"[{low:.4g}, {high:.4g}]")
         table.add_row("R²", f"{fit.r2:.4g}", "")
-        if fit.method == "iv":
+        if fit.first_stage_f is not None:
             table.add_row("R² of OLS", f"{fit.r2_ols:.4g}", "")
             table.add_row("first-stage F", f"{fit.first_stage_f:.4g}", f"{fit.lags} lags")
         for key in ("f_R", "g_R", "c_R"):
