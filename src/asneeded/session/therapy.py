@@ -56,7 +56,14 @@ from asneeded.session.supervisor import SafetySupervisor, SupervisorLimits
 from asneeded.store import Store
 from asneeded.store.payloads import json_value
 
-__all__ = ["DeviceFactory", "SessionReport", "TherapyConfig", "run_programme", "run_session"]
+__all__ = [
+    "DeviceFactory",
+    "ProgressCallback",
+    "SessionReport",
+    "TherapyConfig",
+    "run_programme",
+    "run_session",
+]
 
 #: Opens the device of one DOF for one session: ``factory(dof, preset, seed, state_file)``
 #: returns a context manager that yields the Device and closes it (the emulator of a virtual
@@ -64,6 +71,12 @@ __all__ = ["DeviceFactory", "SessionReport", "TherapyConfig", "run_programme", "
 #: exists and writing it back when it closes; or a serial port, which ignores it). None: the
 #: simulated MAHI Exo-II, fused loop.
 DeviceFactory = Callable[[str, str, int, str], contextlib.AbstractContextManager[Device]]
+#: Told the progress within a session after each movement: ``on_progress(done_s, total_s)``,
+#: the simulated seconds of the session's blocks done so far and in all (the session budget less
+#: set-up, :attr:`ProtocolParams.working_s`). A DOF whose share of the budget has too little left
+#: for one more movement counts as done, so the last call of a completed session has ``done_s ==
+#: total_s``. A plain callable (a progress bar, a log line); it must not raise.
+ProgressCallback = Callable[[float, float], None]
 
 CONTROLLERS = ("aan", "st")
 #: The simulated operator's resets after a fault: refused this many times in a row (the cause
@@ -441,6 +454,7 @@ def run_session(
     realtime: RealtimeConfig | None = None,
     preset: str | None = None,
     stop: StopRequest | None = None,
+    on_progress: ProgressCallback | None = None,
 ) -> SessionReport:
     """Run one session of the programme for a stored (virtual) patient; return its report.
 
@@ -450,7 +464,8 @@ def run_session(
     run on :class:`RealtimeRunner` with ``realtime``, and each DOF's tick timing is recorded
     with the session (an event "timing") and reported. The patient's lease is held throughout:
     a second session of the same patient is refused (PatientBusyError). ``stop``: set it to
-    stop the session (an operator stop; SessionAbortedError).
+    stop the session (an operator stop; SessionAbortedError). ``on_progress``: see
+    :data:`ProgressCallback`.
     """
     seeded: dict[str, str] = {}  # the state files as written for the devices, per DOF
     created: list[str] = []  # the new patient's code, once stored
@@ -460,7 +475,7 @@ def run_session(
             with contextlib.ExitStack() as stack:
                 report = _run_session(
                     stack, store, patient_code, preset, cfg, number, seed, on_movement, device,
-                    realtime, Path(states_dir), seeded, stop, created,
+                    realtime, Path(states_dir), seeded, stop, created, on_progress,
                 )  # fmt: skip
         finally:
             # the devices are closed: each emulator has written its virtual patient's state
@@ -507,6 +522,7 @@ def _run_session(
     seeded: dict[str, str],
     stop: StopRequest | None,
     created: list[str],
+    on_progress: ProgressCallback | None = None,
 ) -> SessionReport:
     if patient_code is not None:
         patient = store.get_patient(patient_code)
@@ -573,10 +589,20 @@ def _run_session(
     p = cfg.protocol
     per_dof_s = p.working_s / len(cfg.dofs)
     try:
-        for dof, d in dofs.items():
+        for k, (dof, d) in enumerate(dofs.items()):
             rep = DofReport(dof, (math.degrees(d.rom[0]), math.degrees(d.rom[1])))
             reports.append(rep)
-            index = _run_dof(store, session_id, index, d, cfg, per_dof_s, rep, on_movement, stop)
+            told = None
+            if on_progress is not None:
+
+                def told(used: float, k: int = k) -> None:  # this DOF's share, then the next's
+                    on_progress(k * per_dof_s + min(used, per_dof_s), p.working_s)
+
+            index = _run_dof(
+                store, session_id, index, d, cfg, per_dof_s, rep, on_movement, stop, told
+            )
+            if told is not None:
+                told(per_dof_s)
         for d in dofs.values():  # completed means: the robot is OK at the end, not left faulted
             _ready(store, session_id, index, d, stop)
     except SessionAbortedError as exc:
@@ -648,8 +674,10 @@ def _run_dof(
     rep: DofReport,
     on_movement: Callable[[str, int], None] | None,
     stop: StopRequest | None,
+    progress: Callable[[float], None] | None = None,
 ) -> int:
-    """One DOF's blocks: calibration, evaluation, training; returns the next trial index."""
+    """One DOF's blocks: calibration, evaluation, training; returns the next trial index.
+    ``progress`` is told the DOF's simulated seconds used after each movement."""
     p = cfg.protocol
     dof = d.dof
     used = 0.0
@@ -671,6 +699,8 @@ def _run_dof(
             reached.append(target)
         index += 1
         used += p.calibration_s + p.inter_trial_s
+        if progress is not None:
+            progress(used)
     rep.rom_deg = (math.degrees(reached[1]), math.degrees(reached[0]))
     if reached[0] - reached[1] > 0.25 * (hi - lo):  # targets from the measured range
         lo, hi = reached[1], reached[0]
@@ -682,6 +712,8 @@ def _run_dof(
         rep.faults += sum(1 for e in res.events if e.is_fault)
         index += 1
         used += cfg.evaluation_s + p.inter_trial_s
+        if progress is not None:
+            progress(used)
     kds = []
     for mv in training_movements(dof, lo, hi, p):
         if isinstance(d.controller, AANController):
@@ -724,6 +756,8 @@ def _run_dof(
         rep.completed += int(extra["completed"])
         if on_movement is not None:
             on_movement(dof, rep.repetitions)
+        if progress is not None:
+            progress(used)
     if isinstance(d.controller, AANController):
         rep.mean_kd = float(np.mean(kds)) * math.pi / 180 if kds else math.nan
         rep.final_t_end_s = float(d.controller.t_end[0])
@@ -745,12 +779,15 @@ def run_programme(
     device: DeviceFactory | None = None,
     realtime: RealtimeConfig | None = None,
     stop: StopRequest | None = None,
+    on_progress: ProgressCallback | None = None,
 ) -> list[SessionReport]:
     """Run ``sessions`` sessions for a new patient of ``preset`` (or a stored patient).
 
     The new patient is stored with its first session, once the devices are open, so a run
     refused before it starts leaves nothing behind. A session that cannot go on raises
     :class:`SessionAbortedError` (the sessions before it are kept); ``stop`` stops the programme.
+    ``on_progress`` is told the progress within each session (:data:`ProgressCallback`), and
+    ``on_session`` each session's report once it is stored.
     """
     if isinstance(sessions, bool) or not isinstance(sessions, int) or sessions < 1:
         raise ParameterError(f"sessions must be a whole number >= 1, got {sessions!r}")
@@ -779,6 +816,7 @@ def run_programme(
                 realtime=realtime,
                 preset=preset,
                 stop=stop,
+                on_progress=on_progress,
             )
             if patient_code is None:  # a new patient: its lease from its first session on
                 leases.enter_context(store.lease_patient(rep.patient_code))

@@ -21,6 +21,7 @@ from rich.table import Table
 from asneeded._validation import ParameterError
 from asneeded.apps.cli.options import id_argument
 from asneeded.apps.cli.paths import output_folder
+from asneeded.models.delgado_subjects import subject_names
 from asneeded.models.joint_presets import preset_names
 from asneeded.session.errors import SessionAbortedError, StopRequest
 from asneeded.session.protocols import DOFS, MAX_SESSION_MINUTES, ProtocolParams
@@ -79,6 +80,31 @@ def _fmt(v: float, spec: str = ".3g") -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
 
 
+def session_label(session_id: int, patient: str, number: int | None) -> str:
+    """How every command and report names a session: its store id (what `session show` and
+    `report session` take) and the patient's own session number, which differ as soon as the
+    store holds two patients, e.g. "session id 2: sub-0003's session 1"."""
+    return f"session id {session_id}: {patient}'s session {'?' if number is None else number}"
+
+
+def session_numbers(db: Store, patient: str | None = None) -> dict[int, int]:
+    """Each session's number among its patient's sessions (1 for the first), by store id: the
+    number the manifest records (a MAHI Exo-II programme's ``session_number``), else the
+    session's place among the patient's stored sessions, oldest first."""
+    numbers: dict[int, int] = {}
+    seen: dict[str, int] = {}
+    for s in db.list_sessions(patient):
+        seen[s.patient_code] = seen.get(s.patient_code, 0) + 1
+        recorded = db.get_session(s.id).manifest.get("session_number")
+        numbers[s.id] = recorded if isinstance(recorded, int) else seen[s.patient_code]
+    return numbers
+
+
+def session_number(db: Store, session_id: int, patient: str) -> int | None:
+    """The patient's session number of one stored session (see :func:`session_numbers`)."""
+    return session_numbers(db, patient).get(session_id)
+
+
 #: The per-DOF columns of a session summary, in the terminal and in `session show`.
 _DOF_COLUMNS = (
     "DOF",
@@ -101,7 +127,8 @@ def _timing_line(t: dict[str, float]) -> str:
 
 
 def _print_report(rep: SessionReport) -> None:
-    table = Table(*_DOF_COLUMNS, "faults", title=f"session {rep.number} (id {rep.session_id})")
+    title = session_label(rep.session_id, rep.patient_code, rep.number)
+    table = Table(*_DOF_COLUMNS, "faults", title=title)
     for d in rep.dofs:
         table.add_row(
             d.dof,
@@ -122,6 +149,39 @@ _MAHI_DEFAULTS = {
     "dof": "elbow", "minutes": 90.0, "evaluation_round_trips": 2, "calibration_s": 4.0,
     "evaluation_s": 3.0,
 }  # fmt: skip
+#: The panels of `session run --help`: what every run takes, each device's own options, the
+#: real-time link's, and where the results go.
+_COMMON = "Common"
+_MAHI = "MAHI Exo-II (--device mahi-exo-ii, emulator or serial:PATH)"
+_EXO = "Elbow exoskeleton (--device elbow-exo)"
+_REAL = "Real-time device (--device emulator or serial:PATH)"
+_OUTPUT = "Output"
+
+
+def _check_patient_fits(device: str, preset: str | None) -> None:
+    """A preset of the other device is named as such, with the option that would run it."""
+    if preset is None:
+        return
+    mahi, exo = preset in preset_names(), preset in subject_names()
+    if device == "elbow-exo" and mahi:
+        raise ParameterError(
+            f"{preset} is a MAHI Exo-II patient preset, not an elbow-exoskeleton subject: drop "
+            f"--device elbow-exo to run it on the MAHI Exo-II, or choose a subject of the "
+            f"elbow exoskeleton ({', '.join(subject_names())})"
+        )
+    if device != "elbow-exo" and exo:
+        raise ParameterError(
+            f"{preset} is a virtual subject of the elbow exoskeleton (Delgado & Yihun), not a "
+            f"MAHI Exo-II preset: add --device elbow-exo"
+        )
+    if not (mahi or exo):
+        raise ParameterError(
+            f"unknown preset {preset!r}: MAHI Exo-II presets are {', '.join(preset_names())}; "
+            f"elbow-exoskeleton subjects (with --device elbow-exo) are "
+            f"{', '.join(subject_names())}"
+        )
+
+
 #: Exit status of a session that was aborted (its device lost, a fault that did not clear);
 #: a signal's is 128 + its number (130 Ctrl-C, 143 SIGTERM).
 EXIT_ABORTED = 3
@@ -179,10 +239,10 @@ def _say_aborted(db: Store, exc: SessionAbortedError, got: list[str]) -> int:
         detail = db.get_session(last.id)
         done = sum(1 for t in detail.trials if not t.kind.startswith("interrupted-"))
         cut = len(detail.trials) - done
-        kept = (
-            f"session {last.id} of {last.patient_code} stored as {detail.status}, "
-            f"{done} completed trial(s) kept"
-            + (f", {cut} interrupted movement(s) kept as interrupted" if cut else "")
+        number = session_number(db, last.id, last.patient_code)
+        label = session_label(last.id, last.patient_code, number)
+        kept = f"{label} stored as {detail.status}, {done} completed trial(s) kept" + (
+            f", {cut} interrupted movement(s) kept as interrupted" if cut else ""
         )
     err.print(f"[bold red]error:[/] session aborted: {exc.reason}", highlight=False)
     if kept:
@@ -198,59 +258,39 @@ def _say_aborted(db: Store, exc: SessionAbortedError, got: list[str]) -> int:
 @session_app.command("run")
 def run(
     patient_preset: str | None = typer.Option(
-        None, "--patient-preset", help=f"Virtual patient preset: {', '.join(preset_names())}."
+        None,
+        "--patient-preset",
+        help=f"Virtual patient: a MAHI Exo-II preset ({', '.join(preset_names())}) or, with "
+        f"--device elbow-exo, an elbow-exoskeleton subject ({', '.join(subject_names())}).",
+        rich_help_panel=_COMMON,
     ),
-    patient: str | None = typer.Option(None, "--patient", help="A stored patient code instead."),
-    device: str = typer.Option("mahi-exo-ii", help=_DEVICE_HELP),
-    lockstep: bool = typer.Option(
-        False,
-        "--lockstep",
-        help="emulator (or serial:PATH to an emulator in lock step): one tick per command, as "
-        "fast as the link allows.",
+    patient: str | None = typer.Option(
+        None, "--patient", help="A stored patient code instead.", rich_help_panel=_COMMON
     ),
-    inject: list[str] = typer.Option(
-        [],
-        "--inject",
-        help="emulator: a fault to inject, KIND[=VALUE][@WHEN][/SECONDS] (repeatable; see "
-        "`asneeded emulate --help`).",
+    device: str = typer.Option("mahi-exo-ii", help=_DEVICE_HELP, rich_help_panel=_COMMON),
+    controller: Controller | None = typer.Option(
+        None,
+        help="aan or st (MAHI Exo-II; default aan), fsr (elbow-exo; its only one).",
+        rich_help_panel=_COMMON,
     ),
-    controller: Controller = typer.Option(Controller.aan, help="aan, st, or fsr (elbow-exo)."),
-    dof: Dof | None = typer.Option(None, help="MAHI Exo-II: which DOF to train, or all four."),
-    sessions: int = typer.Option(1, min=1, max=1000, help="Number of sessions."),
+    sessions: int = typer.Option(
+        1, min=1, max=1000, help="Number of sessions.", rich_help_panel=_COMMON
+    ),
+    seed: int = typer.Option(
+        0,
+        min=0,
+        max=MAX_SEED,
+        help="Random seed of the virtual patient (0 to 2**32 - 1).",
+        rich_help_panel=_COMMON,
+    ),
+    dof: Dof | None = typer.Option(
+        None, help="MAHI Exo-II: which DOF to train, or all four.", rich_help_panel=_MAHI
+    ),
     minutes: float | None = typer.Option(
         None,
         help=f"MAHI Exo-II: session budget in minutes (default 90; at most "
         f"{MAX_SESSION_MINUTES:g}; with ~5 min set-up).",
-    ),
-    store: str | None = typer.Option(None, help=_STORE_HELP),
-    ticks_dir: str | None = typer.Option(None, help=_TICKS_HELP),
-    seed: int = typer.Option(
-        0, min=0, max=MAX_SEED, help="Random seed of the virtual patient (0 to 2**32 - 1)."
-    ),
-    ticks: bool = typer.Option(True, "--ticks/--no-ticks", help="Record every tick."),
-    rom: float | None = typer.Option(
-        None, "--rom", help="elbow-exo: range of motion, degrees (0 to ROM; default 60)."
-    ),
-    speed: float | None = typer.Option(
-        None, "--speed", help="elbow-exo: speed, degrees per second (default 20)."
-    ),
-    trials: int | None = typer.Option(
-        None, "--trials", min=1, help="elbow-exo: attempted repetitions (default 10)."
-    ),
-    emg: bool | None = typer.Option(
-        None, "--emg/--no-emg", help="elbow-exo: record sEMG and effort (default on)."
-    ),
-    aan: bool | None = typer.Option(
-        None, "--aan/--no-aan", help="elbow-exo: assist as needed, or carry (default AAN)."
-    ),
-    dwell: float | None = typer.Option(
-        None, "--dwell", help="elbow-exo: take-over dwell time, s (default 2)."
-    ),
-    out: Path | None = typer.Option(
-        None, "--out", help="elbow-exo: folder for the figures and the trial table."
-    ),
-    report: Path | None = typer.Option(
-        None, "--report", help="mahi-exo-ii: write the programme's HTML report into this folder."
+        rich_help_panel=_MAHI,
     ),
     evaluation_round_trips: int | None = typer.Option(
         None,
@@ -258,12 +298,87 @@ def run(
         min=0,
         max=20,
         help="MAHI Exo-II: round trips to each periphery target in the evaluation (default 2).",
+        rich_help_panel=_MAHI,
     ),
     calibration_s: float | None = typer.Option(
-        None, "--calibration-s", help="MAHI Exo-II: each calibration movement, s (default 4)."
+        None,
+        "--calibration-s",
+        help="MAHI Exo-II: each calibration movement, s (default 4).",
+        rich_help_panel=_MAHI,
     ),
     evaluation_s: float | None = typer.Option(
-        None, "--evaluation-s", help="MAHI Exo-II: each evaluation movement, s (default 3)."
+        None,
+        "--evaluation-s",
+        help="MAHI Exo-II: each evaluation movement, s (default 3).",
+        rich_help_panel=_MAHI,
+    ),
+    rom: float | None = typer.Option(
+        None,
+        "--rom",
+        help="elbow-exo: range of motion, degrees (0 to ROM; default 60).",
+        rich_help_panel=_EXO,
+    ),
+    speed: float | None = typer.Option(
+        None,
+        "--speed",
+        help="elbow-exo: speed, degrees per second (default 20).",
+        rich_help_panel=_EXO,
+    ),
+    trials: int | None = typer.Option(
+        None,
+        "--trials",
+        min=1,
+        help="elbow-exo: attempted repetitions (default 10).",
+        rich_help_panel=_EXO,
+    ),
+    emg: bool | None = typer.Option(
+        None,
+        "--emg/--no-emg",
+        help="elbow-exo: record sEMG and effort (default on).",
+        rich_help_panel=_EXO,
+    ),
+    aan: bool | None = typer.Option(
+        None,
+        "--aan/--no-aan",
+        help="elbow-exo: assist as needed, or carry (default AAN).",
+        rich_help_panel=_EXO,
+    ),
+    dwell: float | None = typer.Option(
+        None,
+        "--dwell",
+        help="elbow-exo: take-over dwell time, s (default 2).",
+        rich_help_panel=_EXO,
+    ),
+    lockstep: bool = typer.Option(
+        False,
+        "--lockstep",
+        help="emulator (or serial:PATH to an emulator in lock step): one tick per command, as "
+        "fast as the link allows.",
+        rich_help_panel=_REAL,
+    ),
+    inject: list[str] = typer.Option(
+        [],
+        "--inject",
+        help="emulator: a fault to inject, KIND\\[=VALUE]\\[@WHEN]\\[/SECONDS] (repeatable; see "
+        "`asneeded emulate --help`).",
+        rich_help_panel=_REAL,
+    ),
+    store: str | None = typer.Option(None, help=_STORE_HELP, rich_help_panel=_OUTPUT),
+    ticks_dir: str | None = typer.Option(None, help=_TICKS_HELP, rich_help_panel=_OUTPUT),
+    ticks: bool = typer.Option(
+        True, "--ticks/--no-ticks", help="Record every tick.", rich_help_panel=_OUTPUT
+    ),
+    report: Path | None = typer.Option(
+        None,
+        "--report",
+        help="mahi-exo-ii: write the programme's HTML report into this folder.",
+        rich_help_panel=_OUTPUT,
+    ),
+    out: Path | None = typer.Option(
+        None,
+        "--out",
+        help="elbow-exo: folder for the figures and the trial table.",
+        rich_help_panel=_OUTPUT,
     ),
 ) -> None:
     """Run a virtual therapy programme (MAHI Exo-II) or an elbow-exoskeleton session; record it.
@@ -275,6 +390,9 @@ def run(
         raise ParameterError("give exactly one of --patient-preset NAME or --patient CODE")
     if device not in ("mahi-exo-ii", "elbow-exo", "emulator") and not device.startswith("serial:"):
         raise ParameterError(f"unknown --device {device!r}: {_DEVICE_HELP}")
+    _check_patient_fits(device, patient_preset)
+    if controller is None:  # each device's own default
+        controller = Controller.fsr if device == "elbow-exo" else Controller.aan
     if (device == "elbow-exo") != (controller == Controller.fsr):
         raise ParameterError(
             "the fsr controller runs on --device elbow-exo, and the elbow exoskeleton only with "
@@ -359,23 +477,42 @@ def run(
     stop, got = StopRequest(), []
     with open_store(store, ticks_dir) as db:
         if patient is not None:
-            db.get_patient(patient)  # unknown: a clear error before anything runs
+            stored = db.get_patient(patient).preset  # unknown: a clear error before anything runs
+            if stored in subject_names():
+                raise ParameterError(
+                    f"patient {patient} is a virtual subject of the elbow exoskeleton ({stored}), "
+                    f"not a MAHI Exo-II patient: add --device elbow-exo"
+                )
         try:
             with (
                 _stop_on_signals(stop, got),
                 Progress(
                     TextColumn("{task.description}"),
                     BarColumn(),
-                    TextColumn("{task.completed}/{task.total} sessions"),
+                    TextColumn("{task.fields[done]}"),
                     TimeElapsedColumn(),
                     console=console,
+                    transient=True,  # a live display only: the lines printed below stay
                 ) as progress,
             ):
-                task = progress.add_task("virtual therapy", total=sessions)
+                task = progress.add_task("programme", total=sessions, done=f"0/{sessions} sessions")
+                within = progress.add_task("this session", total=1.0, done="")
+
+                def moved(done_s: float, total_s: float) -> None:
+                    progress.update(
+                        within,
+                        completed=done_s,
+                        total=total_s,
+                        done=f"{done_s / 60:.1f}/{total_s / 60:.1f} simulated min",
+                    )
 
                 def done(rep: SessionReport) -> None:
                     progress.advance(task)
-                    progress.console.print(f"session {rep.number} recorded as id {rep.session_id}")
+                    number = int(progress.tasks[task].completed)
+                    progress.update(task, done=f"{number}/{sessions} sessions")
+                    progress.update(within, completed=0)
+                    label = session_label(rep.session_id, rep.patient_code, rep.number)
+                    progress.console.print(f"{label} recorded", highlight=False)
                     _print_report(rep)
                     for dof_name, t in rep.timing.items():
                         progress.console.print(f"timing {dof_name}: {_timing_line(t)}")
@@ -392,6 +529,7 @@ def run(
                     device=factory,
                     realtime=realtime,
                     stop=stop,
+                    on_progress=moved,
                 )
         except SessionAbortedError as exc:
             sessions_ = db.list_sessions()
@@ -421,6 +559,7 @@ def _print_faults(db: Store, session_id: int, out: Console) -> None:
 
 def _session_rows(db: Store) -> list[dict[str, Any]]:
     rows = []
+    numbers = session_numbers(db)
     for s in db.list_sessions():
         manifest = db.get_session(s.id).manifest
         rows.append(
@@ -431,7 +570,7 @@ def _session_rows(db: Store) -> list[dict[str, Any]]:
                 "started_at": s.started_at.isoformat(),
                 "trials": s.n_trials,
                 "controller": (manifest.get("controller") or {}).get("kind"),
-                "session_number": manifest.get("session_number"),
+                "session_number": numbers[s.id],
             }
         )
     return rows
@@ -449,7 +588,10 @@ def list_sessions(
     if as_json:
         typer.echo(json.dumps(rows))
         return
-    table = Table("id", "patient", "session", "controller", "status", "trials", "started (UTC)")
+    table = Table(
+        "session id", "patient", "patient's\nsession", "controller", "status", "trials",
+        "started (UTC)",
+    )  # fmt: skip
     for r in rows:
         table.add_row(
             str(r["id"]),
@@ -503,14 +645,31 @@ def session_summary(db: Store, session_id: int) -> dict[str, Any]:
     summary = {
         "id": detail.id,
         "patient": detail.patient_code,
+        "session_number": session_number(db, detail.id, detail.patient_code),
         "status": str(detail.status),
         "manifest": detail.manifest,
         "dofs": out,
         "events": [{"time_s": e.time_s, "kind": e.kind, "cause": e.cause} for e in detail.events],
+        "realtime": realtime_stats(detail),
     }
     if (detail.manifest.get("controller") or {}).get("kind") == "fsr":
         summary.update(exo_attempts(detail))
     return summary
+
+
+def realtime_stats(detail: Any) -> dict[str, dict[str, dict[str, Any]]] | None:
+    """A real-time session's link and timing, per DOF, as its runner recorded them at its end:
+    ``{"timing": {DOF: {ticks, period_p50_ms, lateness_p50_ms, lateness_p99_ms,
+    lateness_p99_9_ms, missed, missed_rate, ...}}, "link": {DOF: {frames_sent, lost_frames,
+    latency_ms_p50, ...}}}`` (the events of kind "timing" and "link"; the last one of each DOF
+    when a session recorded it twice). None for a session that ran on no real-time device (the
+    simulated fused loop keeps no wall-clock timing)."""
+    out: dict[str, dict[str, dict[str, Any]]] = {"timing": {}, "link": {}}
+    for e in detail.events:
+        if e.kind in out and e.detail:
+            dof = str(e.detail.get("dof", e.cause))
+            out[e.kind][dof] = {k: v for k, v in e.detail.items() if k != "dof"}
+    return out if out["timing"] or out["link"] else None
 
 
 def exo_attempts(detail: Any) -> dict[str, Any]:
@@ -572,7 +731,8 @@ def show(
     if as_json:
         typer.echo(json.dumps(summary))
         return
-    console.print(f"session {summary['id']} of {summary['patient']} ({summary['status']})")
+    label = session_label(summary["id"], summary["patient"], summary["session_number"])
+    console.print(f"{label} ({summary['status']})", highlight=False)
     table = Table(*_DOF_COLUMNS, "trials")
     for dof, d in summary["dofs"].items():
         table.add_row(
@@ -585,3 +745,5 @@ def show(
             str(len(d["trials"])),
         )
     console.print(table)
+    for dof, t in ((summary["realtime"] or {}).get("timing") or {}).items():
+        console.print(f"timing {dof}: {_timing_line(t)}", highlight=False)
