@@ -24,7 +24,7 @@ def _tolerance_line(ax: plt.Axes, steps: np.ndarray) -> None:
         mfc="none",
         color="0.35",
         ms=4,
-        label=f"max tolerable error ({TOLERABLE_ERROR:g})",
+        label=f"max tolerable error ({TOLERABLE_ERROR:g} m)",
     )
 
 
@@ -36,7 +36,9 @@ def plot_scenario(result: ScenarioResult, path: str | Path) -> Path:
     ax_e.plot(steps, sim.error[0], color="tab:blue", lw=1.6, label="step height error e")
     _tolerance_line(ax_e, steps)
     ax_e.axhline(0, color="0.7", lw=0.8)
-    ax_e.set_ylabel("error (m)")
+    # The scenarios are in the paper's units (sect. III-A: K and g_H in N/m, forces in N), so
+    # the error is in m; the validation experiment's figures (Fig. 5, 6) are in cm.
+    ax_e.set_ylabel("step height error (m,\npaper's units: K in N/m)")
     lo = min(float(np.min(sim.error[0])), TOLERABLE_ERROR) * 1.15
     hi = max(float(np.max(sim.error[0])), 0.0)
     ax_e.set_ylim(lo, hi + 0.1 * (hi - lo) + 0.02)
@@ -126,8 +128,16 @@ def plot_experiment(
     ax.axhline(0, color="0.7", lw=0.8)
     ax.set_xlabel("step number")
     ax.set_ylabel("step height error (cm)")
-    ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title(title, fontsize=10, pad=24)
+    # above the axes, so that no data point is hidden (the field blocks fill the corners)
+    ax.legend(
+        fontsize=8,
+        loc="lower center",
+        bbox_to_anchor=(0.5, 1.0),
+        ncol=3,
+        frameon=False,
+        borderaxespad=0.2,
+    )
     fig.tight_layout()
     return save_figure(fig, path)
 
@@ -159,7 +169,7 @@ def plot_fig6(
     )
     ax_r.set_ylabel("robot assistance (N, downward)")
     ax_r.set_title("A: robot assistance (RA)", fontsize=10, loc="left")
-    ax_r.legend(fontsize=8)
+    ax_r.legend(fontsize=8, loc="best")
     ax_e.plot(
         steps,
         result.second_height[sl] - x_d,
@@ -181,7 +191,7 @@ def plot_fig6(
     ax_e.set_ylabel("step height error (cm)")
     ax_e.set_xlabel("step number")
     ax_e.set_title("B: step height error w/ robot assistance", fontsize=10, loc="left")
-    ax_e.legend(fontsize=8)
+    ax_e.legend(fontsize=8, loc="best")
     fig.suptitle("Fig. 6: first fifty steps in the field with robot assistance", fontsize=11)
     fig.tight_layout()
     return save_figure(fig, path)
