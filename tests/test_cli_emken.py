@@ -311,3 +311,18 @@ def test_help_and_version():
         assert flag in proc.stdout
     proc = run_cli("--version")
     assert proc.returncode == 0 and proc.stdout.startswith("asneeded ")
+
+
+def test_simulate_tolerable_error_reading_option(tmp_path):
+    csvs = {}
+    for reading in ("marker", "no-practice"):
+        csvs[reading] = tmp_path / f"{reading}.csv"
+        args = ["emken", "simulate", "-s", "fig3", "--steps", "120", "--csv", str(csvs[reading])]
+        ran = cli_inprocess.run([*args, "--tolerable-error-reading", reading])
+        assert ran.code == 0, ran
+        assert reading in ran.out
+    marker, gated = (pd.read_csv(csvs[r]) for r in ("marker", "no-practice"))
+    assert marker["strength"].iloc[-1] > 0.8  # eq. 15 on every step: 1 - 0.98^95
+    assert (gated["strength"][24:] == 0).all() and (gated["error"][24:] == -1).all()
+    bad = cli_inprocess.run(["emken", "simulate", "-s", "fig3", "--tolerable-error-reading", "x"])
+    assert bad.code == 2 and "Traceback" not in bad.err

@@ -166,3 +166,62 @@ def test_regression_coefficients_are_eq4():
     assert c["b0"][0] == pytest.approx(0.1)
     assert c["b1"][0] == pytest.approx(-0.09)
     assert c["c0"][0] == pytest.approx(0.3 * 8.0)
+
+
+# --- the maximum tolerable error: two readings (sect. III-A, V) --------------------------------
+
+
+def test_marker_reading_keeps_practising_below_the_line_as_the_paper_fig3_shows():
+    # default: the line is drawn only; eq. 15 runs on every step from the injury (S = 0 at 25)
+    fig4 = run_scenario("fig4-aan").simulation
+    assert run_scenario("fig4-aan").config.tolerable_error_reading == "marker"
+    s = fig4.strength[0]
+    assert np.all(fig4.error[0, 24:49] < TOLERABLE_ERROR)  # steps 25-49 below the line
+    assert s[48] == pytest.approx(1 - 0.98**24)  # eq. 15 from S_25 = 0: 0.384 at step 49
+
+
+def test_no_practice_reading_holds_strength_and_learning_below_the_line():
+    cfg = EmkenScenarioConfig(tolerable_error_reading="no-practice")
+    fig4 = run_scenario("fig4-aan", cfg).simulation
+    e, s, u = fig4.error[0], fig4.strength[0], fig4.muscle_force[0]
+    assert np.all(s[24:50] == 0) and np.all(u[24:50] == 0)  # no practice: nothing changes
+    np.testing.assert_allclose(e[24:49], -1.0)  # I/K, the weak learner cannot compensate
+    # the robot bounds the error from step 50; practice (eq. 15) resumes once it is above -0.2
+    first = int(np.flatnonzero(e[49:] >= TOLERABLE_ERROR)[0]) + 49
+    assert s[first + 1] == pytest.approx(1 - 0.98)  # one repetition of eq. 15 from S = 0
+    assert np.all(e[first:] > TOLERABLE_ERROR)
+    # unassisted (fig3), the weak learner never recovers: the rationale for therapy (sect. IV)
+    fig3 = run_scenario("fig3", cfg).simulation
+    np.testing.assert_allclose(fig3.error[0, 24:], -1.0)
+    assert np.all(fig3.strength[0, 24:] == 0)
+    # above the line nothing differs: fig2's robot keeps every step above it
+    np.testing.assert_array_equal(
+        run_scenario("fig2", cfg).simulation.error, run_scenario("fig2").simulation.error
+    )
+
+
+def test_stepwise_loop_without_a_gate_is_the_batch_kernel():
+    # the no-practice loop repeats the kernel's step order; with no gate it must agree exactly
+    from asneeded.study.emken_scenarios import _simulate_no_practice
+
+    for name in SCENARIOS:
+        res = run_scenario(name)
+        sim = res.simulation
+        schedule = None
+        if res.robot_onset is not None:
+            schedule = np.where(sim.step >= res.robot_onset, 1, 0)
+        loop = _simulate_no_practice(
+            TrialLearnerParams(f_h=1.0, g_h=0.3, k=1.0, weak=SCENARIOS[name].weak),
+            sim.impairment[0],
+            res.controller,
+            schedule,
+            25,
+            tolerable=None,
+        )
+        for series in ("error", "muscle_force", "robot_force", "strength"):
+            np.testing.assert_allclose(getattr(loop, series), getattr(sim, series), atol=1e-12)
+
+
+def test_tolerable_error_reading_is_validated():
+    with pytest.raises(ParameterError, match="tolerable_error_reading must be one of"):
+        EmkenScenarioConfig(tolerable_error_reading="gate")

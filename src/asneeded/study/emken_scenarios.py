@@ -19,8 +19,13 @@ from dataclasses import dataclass, field, fields, replace
 import numpy as np
 
 from asneeded._validation import ParameterError
-from asneeded.control.emken import EmkenControllerParams
-from asneeded.models.trial_learner import TrialLearnerParams
+from asneeded.control.emken import EmkenControllerParams, robot_force
+from asneeded.models.trial_learner import (
+    TrialLearnerParams,
+    limb_error,
+    muscle_force,
+    strength_update,
+)
 from asneeded.study.trial_simulation import (
     ROBOT_OFF,
     ROBOT_ON,
@@ -29,10 +34,34 @@ from asneeded.study.trial_simulation import (
     step_impairment,
 )
 
-__all__ = ["SCENARIOS", "EmkenScenarioConfig", "Scenario", "ScenarioResult", "run_scenario"]
+__all__ = [
+    "SCENARIOS",
+    "TOLERABLE_ERROR",
+    "TOLERABLE_ERROR_READINGS",
+    "EmkenScenarioConfig",
+    "Scenario",
+    "ScenarioResult",
+    "run_scenario",
+]
 
-#: The paper's maximum tolerable error (sect. III-A), drawn on every figure.
+#: The paper's maximum tolerable error (sect. III-A), drawn on every figure (m, the paper's units).
 TOLERABLE_ERROR = -0.2
+
+#: How the maximum tolerable error acts (``EmkenScenarioConfig.tolerable_error_reading``).
+#:
+#: - ``"marker"`` (default): a line on the plots only; eq. 3, 14 and 15 run on every step, as
+#:   they are printed. This is what the paper's own Fig. 3 shows: "Strength is assumed to
+#:   increase slowly according to (15)" while "error is below the maximum tolerable error of
+#:   -0.2 and thus, hypothetically at least, the subject would be incapable of movement".
+#: - ``"no-practice"``: the hypothesis taken literally (sect. III-A: "if the step height error
+#:   were to go below this line, the subject's movement would be prohibited and thus he could
+#:   not practice walking, and the motor system would not learn"; sect. V: "The reduced leg
+#:   strength prevents walking, and thus the person never strengthens the leg or learns").
+#:   A step after one whose error was below the line is not practice: strength keeps its value
+#:   (no eq. 15) and the muscle force keeps its value (no eq. 3: neither learning nor
+#:   forgetting); the robot still acts (eq. 9). Then the unassisted weak learner (fig3) never
+#:   recovers, and in fig4 strength stays 0 until the robot bounds the error at step 50.
+TOLERABLE_ERROR_READINGS: tuple[str, str] = ("marker", "no-practice")
 
 
 @dataclass(frozen=True)
@@ -118,6 +147,8 @@ class EmkenScenarioConfig:
         f_r, g_r: hand-set robot gains (None = eq. 10).
         steps: number of steps to simulate.
         allow_unstable: simulate gains that fail Observation 1 or 2 instead of refusing them.
+        tolerable_error_reading: ``"marker"`` (default) or ``"no-practice"``, see
+            :data:`TOLERABLE_ERROR_READINGS`.
     """
 
     impairment: float = -1.0
@@ -133,6 +164,7 @@ class EmkenScenarioConfig:
     g_r: float | None = None
     steps: int = 400
     allow_unstable: bool = False
+    tolerable_error_reading: str = "marker"
     _set: frozenset[str] = field(default=frozenset(), repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -149,6 +181,11 @@ class EmkenScenarioConfig:
             )
         if not np.isfinite(self.impairment):
             raise ParameterError("impairment must be a finite force in N")
+        if self.tolerable_error_reading not in TOLERABLE_ERROR_READINGS:
+            raise ParameterError(
+                f"tolerable_error_reading must be one of {', '.join(TOLERABLE_ERROR_READINGS)}, "
+                f"got {self.tolerable_error_reading!r}"
+            )
 
     @classmethod
     def with_overrides(cls, **overrides: object) -> EmkenScenarioConfig:
@@ -236,4 +273,63 @@ def run_scenario(name: str, config: EmkenScenarioConfig | None = None) -> Scenar
         injury_step=cfg.onset,
         allow_unstable=cfg.allow_unstable,
     )
+    if cfg.tolerable_error_reading == "no-practice":
+        sim = _simulate_no_practice(learner, impairment, controller, schedule, cfg.onset)
     return ScenarioResult(sc, cfg, controller, robot_onset, sim, tuple(notes))
+
+
+def _simulate_no_practice(
+    learner: TrialLearnerParams,
+    impairment: np.ndarray,
+    controller: EmkenControllerParams | None,
+    schedule: np.ndarray | None,
+    injury_step: int,
+    tolerable: float | None = TOLERABLE_ERROR,
+) -> TrialSimulation:
+    """One learner, step by step in the order of ``trial_simulation`` (design.md), with the
+    ``"no-practice"`` reading: after a step below ``tolerable`` (m), S and u are held.
+
+    ``tolerable=None`` gates nothing and must reproduce ``simulate_trials`` (tested).
+    (``simulate_trials`` has no such gate; this runs after it, so its validation has been done.)
+    """
+    f_h, g_h, k = float(learner.f_h[0]), float(learner.g_h[0]), float(learner.k[0])
+    weak, m, s_max = bool(learner.weak[0]), float(learner.m[0]), float(learner.s_max[0])
+    n = impairment.size
+    out = {name: np.zeros(n) for name in ("e", "u", "r", "s")}
+    s, u, e = (s_max if weak else np.inf), 0.0, 0.0
+    r_mem, e_mem, i_mem = 0.0, 0.0, 0.0
+    for t in range(n):
+        step = t + 1
+        practised = tolerable is None or step == 1 or e >= tolerable  # was the last step walked?
+        if weak and step == injury_step:
+            s = 0.0
+        elif weak and step > injury_step and practised:
+            s = strength_update(m, s_max, s)  # eq. 15
+        if practised:
+            u = muscle_force(f_h, g_h, u, e, s)  # eq. 3, 14
+        on = controller is not None and schedule is not None and schedule[t] == ROBOT_ON
+        r = 0.0
+        if on and controller is not None:
+            r = robot_force(
+                float(controller.f_r[0]),
+                float(controller.g_r[0]),
+                float(controller.c_r[0]),
+                float(controller.k[0]),
+                float(controller.f_h[0]),
+                r_mem,
+                e_mem,
+                i_mem,
+                float(impairment[t]),
+            )  # eq. 9
+        e = limb_error(k, u, r, float(impairment[t]))  # K e = u + R + I
+        r_mem, e_mem, i_mem = r, e, float(impairment[t])
+        out["e"][t], out["u"][t], out["r"][t] = e, u, r
+        out["s"][t] = s if weak else np.nan
+    return TrialSimulation(
+        step=np.arange(1, n + 1),
+        impairment=impairment[None, :].copy(),
+        robot_force=out["r"][None, :],
+        muscle_force=out["u"][None, :],
+        strength=out["s"][None, :],
+        error=out["e"][None, :],
+    )

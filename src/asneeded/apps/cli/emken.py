@@ -38,6 +38,7 @@ from asneeded.study.emken_experiment import (
 from asneeded.study.emken_scenarios import (
     SCENARIOS,
     TOLERABLE_ERROR,
+    TOLERABLE_ERROR_READINGS,
     EmkenScenarioConfig,
     ScenarioResult,
     run_scenario,
@@ -52,6 +53,10 @@ app = typer.Typer(
     no_args_is_help=True,
 )
 console = Console()
+
+ToleranceReading = StrEnum(
+    "ToleranceReading", {r.replace("-", "_"): r for r in TOLERABLE_ERROR_READINGS}
+)
 
 ScenarioName = StrEnum("ScenarioName", {name.replace("-", "_"): name for name in SCENARIOS})
 
@@ -89,6 +94,7 @@ def _summary_table(result: ScenarioResult) -> Table:
     table.add_row("steps", str(result.config.steps))
     table.add_row("worst error after onset", f"{after.min():.4g}")
     table.add_row(f"steps below tolerable error ({TOLERABLE_ERROR:g})", str(below))
+    table.add_row("tolerable error reading", result.config.tolerable_error_reading)
     table.add_row("final error", f"{e[-1]:.4g}")
     table.add_row("final muscle force (N)", f"{sim.muscle_force[0, -1]:.4g}")
     table.add_row("final robot force (N)", f"{sim.robot_force[0, -1]:.4g}")
@@ -134,6 +140,15 @@ def simulate(
     allow_unstable: bool = typer.Option(
         False, "--allow-unstable", help="Simulate gains that fail Observation 1 or 2 anyway."
     ),
+    tolerable_error_reading: ToleranceReading = typer.Option(
+        ToleranceReading.marker,
+        "--tolerable-error-reading",
+        help=(
+            "How the maximum tolerable error (-0.2) acts: marker (default, a line on the plot; "
+            "eq. 3 and 15 run every step, as in the paper's Fig. 3) or no-practice (a step below "
+            "it is not practice: strength and muscle force are held until the error is bounded)."
+        ),
+    ),
 ) -> None:
     """Run one of the paper's simulations (Fig. 1-4) and write its CSV and figure."""
     csv = None if csv is None else output_file(csv, "--csv")
@@ -152,6 +167,11 @@ def simulate(
         g_r=g_r,
         steps=steps,
         allow_unstable=allow_unstable or None,
+        tolerable_error_reading=(
+            None
+            if tolerable_error_reading is ToleranceReading.marker
+            else tolerable_error_reading.value
+        ),
     )
     result = run_scenario(scenario.value, cfg)
     for note in result.notes:

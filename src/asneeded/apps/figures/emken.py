@@ -87,6 +87,8 @@ def plot_scenario(result: ScenarioResult, path: str | Path) -> Path:
     title = f"{result.scenario.name} ({result.scenario.figure})"
     if result.controller is not None and not result.controller.assist_as_needed:
         title += ": NOT assist-as-needed"
+    if result.config.tolerable_error_reading != "marker":
+        title += f" [tolerable error: {result.config.tolerable_error_reading} reading]"
     fig.suptitle(title, fontsize=12, fontweight="bold", y=0.985)
     fig.text(
         0.5,
