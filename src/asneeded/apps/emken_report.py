@@ -89,8 +89,9 @@ def write_experiment(result: ExperimentResult, out_dir: str | Path) -> list[Path
             robot_on,
             out / "fig5_experiment.png",
             "Second experiment: step height error (virtual subject, assist-as-needed robot "
-            "designed "
-            "from the identified model)",
+            "designed from the identified model)\n"
+            f"direct effect, step 151 vs 51 and 401: t = {result.ttest['t']:.2f}, "
+            f"df = {result.ttest['df']}, p = {result.ttest['p']:.2g} (paper: p < 0.03)",
         )
     )
     files.append(plot_fig6(result, out / "fig6_prediction.png"))
