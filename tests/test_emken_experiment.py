@@ -18,6 +18,7 @@ from asneeded.study.emken_experiment import (
 )
 from asneeded.study.trial_simulation import ROBOT_CATCH, ROBOT_ON
 
+
 def test_protocols_match_the_paper():
     cfg = ExperimentConfig()
     rng = np.random.default_rng(1)
