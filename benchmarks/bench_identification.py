@@ -92,13 +92,13 @@ def print_table(out: dict) -> None:
     )
     print(f"a correct 95 % interval covers 95 % ± {100 * band:.1f} % at {seeds} seeds")
     header = f"{'method':6} {'parameter':11} {'true':>7} {'mean':>8} {'bias':>8} {'± se':>7}"
-    header += f" {'bias/SD':>8} {'SD':>7} {'coverage':>9}"
+    header += f" {'bias/se':>8} {'SD':>7} {'coverage':>9}"
     print(header)
     for method, rows in out["methods"].items():
         for p, r in rows.items():
             print(
-                f"{method:6} {LABELS[p]:11} {r['true']:7.3f} {r['mean']:8.3f} {r['bias']:+8.3f}"
-                f" {r['bias_se']:7.3f} {r['bias'] / r['sd']:+8.2f} {r['sd']:7.3f}"
+                f"{method:6} {LABELS[p]:11} {r['true']:7.3f} {r['mean']:8.4f} {r['bias']:+8.4f}"
+                f" {r['bias_se']:7.4f} {r['bias'] / r['bias_se']:+8.1f} {r['sd']:7.4f}"
                 f" {100 * r['coverage95']:8.1f}%"
             )
 
