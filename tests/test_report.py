@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import csv
 import os
+import re
 
+import numpy as np
+import pandas as pd
 import pytest
+from scipy.stats import linregress
 
 from asneeded.analysis.evaluation import evaluation_metrics, movement_table
 from asneeded.session.protocols import ProtocolParams
@@ -82,6 +86,20 @@ def test_report_study_writes_html_figures_and_tables(two_groups):
     with open(rep / "controller_metrics.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 40 and {r["controller"] for r in rows} == {"aan", "st"}
+    _no_raw_keys(page)
+
+
+def _no_raw_keys(page: str) -> None:
+    """Every table heading is a human label (with its unit) of the one mapping, and no heading
+    or cell is a raw key such as ``mean_kd_nms_per_deg`` or ``peak_robot_force_N``."""
+    from asneeded.apps.report import COLUMN_LABELS
+
+    headers = set(re.findall(r"<th>([^<]*)</th>", page))
+    cells = set(re.findall(r"<td>([^<]*)</td>", page))
+    assert headers and headers <= set(COLUMN_LABELS.values()), headers - set(COLUMN_LABELS.values())
+    raw = {k for k in COLUMN_LABELS if "_" in k}
+    assert not (headers | cells) & raw, (headers | cells) & raw
+    assert "mean K_D (N·m·s/deg)" in headers and "peak speed (rad/s)" in headers
 
 
 def test_report_session_and_patient(two_groups):
@@ -89,12 +107,13 @@ def test_report_session_and_patient(two_groups):
     proc = _cli("report", "session", "3", "--out", "s3", env=env, cwd=root)
     assert proc.returncode == 0, proc.stderr
     page = (root / "s3" / "report.html").read_text()
-    assert "Session 3" in page and "Movement quality" in page
+    assert "Session id 3: sub-0001&#x27;s session 3" in page and "Movement quality" in page
     assert (root / "s3" / "session-kd-t-end.png").exists()
     proc = _cli("report", "patient", "sub-0002", "--out", "p2", env=env, cwd=root)
     assert proc.returncode == 0, proc.stderr
     page = (root / "p2" / "report.html").read_text()
     assert "Patient sub-0002" in page
+    _no_raw_keys(page)
     # one patient, one group: no ANOVA, said on the page, and no empty CSV beside it
     assert "No mixed ANOVA" in page and "Mixed ANOVA (between" not in page
     assert not (root / "p2" / "anova.csv").exists()
@@ -198,3 +217,85 @@ def test_patient_report_counts_faults_per_session_and_lists_them(tmp_path):
     rows = _faults_csv(tmp_path / "rep" / "faults.csv")
     assert [int(r["session_id"]) for r in rows] == [first] * 3 + [second] * 3
     assert {r["message"] for r in rows} == {m for _, _, m, _ in FAULTS}
+
+
+# ---- figures (issue 12: fractional session ticks, unlabelled regression lines) -----------------
+
+
+@pytest.fixture
+def drawn(monkeypatch):
+    """The figures the study module draws, kept open to read their axes."""
+    import matplotlib.pyplot as plt
+
+    import asneeded.apps.figures.study as study
+
+    figures = []
+
+    def keep(fig, path, dpi=120):
+        figures.append(fig)
+        return path
+
+    monkeypatch.setattr(study, "save_figure", keep)
+    yield figures
+    for fig in figures:
+        plt.close(fig)
+
+
+def _three_sessions(by: str, groups, means) -> pd.DataFrame:
+    rows = [
+        {by: g, "session": k + 1, "mean": m[k], "se": 0.1, "n": 2}
+        for g, m in zip(groups, means, strict=True)
+        for k in range(3)
+    ]
+    return pd.DataFrame(rows)
+
+
+def _session_axes(fig):
+    return [ax for ax in fig.axes if ax.get_visible() and ax.get_xlabel() == "session"]
+
+
+def _whole_ticks(ax) -> bool:
+    lo, hi = ax.get_xlim()
+    ticks = [t for t in ax.get_xticks() if lo <= t <= hi]
+    return len(ticks) >= 2 and all(float(t).is_integer() for t in ticks)
+
+
+def _slopes(ax) -> dict[str, float]:
+    """The regression lines' legend entries: what each fits and its slope per session."""
+    found = {}
+    for text in ax.get_legend().get_texts():
+        m = re.fullmatch(r"(.+) regression: ([+-][0-9.e+-]+)(?: .+)? per session", text.get_text())
+        if m:
+            found[m.group(1)] = float(m.group(2))
+    return found
+
+
+def test_group_change_figure_has_whole_session_ticks_and_labelled_regressions(drawn, tmp_path):
+    from asneeded.apps.figures.study import plot_group_change
+
+    means = ([0.0, 0.4, 1.1], [0.0, -0.2, -0.3])
+    change = _three_sessions("controller", ("aan", "st"), means)
+    plot_group_change(change, "Δ repetitions", tmp_path / "f6.png")
+    (fig,) = drawn
+    (ax,) = _session_axes(fig)
+    assert _whole_ticks(ax), ax.get_xticks()  # three sessions: the default put ticks at 1.5, 2.5
+    slopes = _slopes(ax)
+    for group, m in zip(("AAN", "ST"), means, strict=True):
+        assert slopes[group] == pytest.approx(linregress([1, 2, 3], m).slope, rel=1e-2)
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels[:2] == ["AAN", "ST"]  # the data, then their regressions
+
+
+def test_kd_and_allotted_time_figure_labels_both_regressions(drawn, tmp_path):
+    from asneeded.apps.figures.study import plot_change_per_session
+
+    kd = _three_sessions("dof", ("elbow",), ([0.0, -0.03, -0.05],))
+    t_end = _three_sessions("dof", ("elbow",), ([0.0, 0.2, 0.25],))
+    plot_change_per_session(kd, t_end, tmp_path / "f5.png")
+    (fig,) = drawn
+    (ax,) = _session_axes(fig)
+    assert _whole_ticks(ax), ax.get_xticks()
+    slopes = _slopes(ax)
+    assert slopes["ΔK_D"] == pytest.approx(-0.025, rel=1e-2)
+    assert slopes["ΔT"] == pytest.approx(0.125, rel=1e-2)
+    assert np.isclose(slopes["ΔT"], linregress([1, 2, 3], [0.0, 0.2, 0.25]).slope, rtol=1e-2)

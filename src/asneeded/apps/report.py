@@ -26,8 +26,10 @@ from asneeded.analysis.trends import change_from_first, session_trend
 from asneeded.store import Store
 
 __all__ = [
+    "COLUMN_LABELS",
     "FAULT_COLUMNS",
     "abort_reason",
+    "human_label",
     "patient_report",
     "session_faults",
     "session_report",
@@ -36,6 +38,59 @@ __all__ = [
 ]
 
 _MOVEMENT = (("sal", "ΔSAL"), ("mapr", "ΔMAPR (%)"), ("normalized_speed", "Δ normalized speed"))
+
+#: What a reader sees for a table's column (and for a quantity or metric named in a cell): one
+#: mapping for every table of every report, with the unit in parentheses. The CSV files keep the
+#: keys (scripts read them); only the HTML shows these.
+COLUMN_LABELS: dict[str, str] = {
+    # who and when
+    "patient": "patient", "session_id": "session id", "session": "patient's session",
+    "controller": "controller", "dof": "DOF", "status": "status", "faults": "faults",
+    "aborted_because": "aborted because", "visit": "visit", "measure": "measure",
+    "trial": "trial", "trial_index": "trial", "trial_kind": "trial kind", "kind": "kind",
+    "ticks_lost": "ticks lost", "time_s": "time (s)", "cause": "cause", "message": "message",
+    # the controllers (Frullo et al. Figs. 5, 6)
+    "repetitions": "repetitions", "completed": "completed",
+    "mean_kd_nms_per_deg": "mean K_D (N·m·s/deg)", "kd": "K_D (N·m·s/deg)",
+    "t_end_last_s": "allotted time, last task (s)", "t_end": "allotted time (s)",
+    "final_t_end_s": "final allotted time (s)", "f_th_nm": "F_th (N·m)",
+    "final_f_th_nm": "final F_th (N·m)",
+    # movement quality (Fig. 9)
+    "movements": "movements", "sparc": "SPARC", "sal": "SAL", "mapr": "MAPR (%)",
+    "normalized_speed": "normalized speed", "peak_speed": "peak speed (rad/s)",
+    "movement_time_s": "movement time (s)", "n_peaks": "speed peaks",
+    # regressions on session and ANOVAs
+    "quantity": "quantity", "metric": "metric", "slope": "slope (per session)",
+    "slope_se": "slope SE", "intercept": "intercept", "ci_low": "slope 95 % CI low",
+    "ci_high": "slope 95 % CI high", "t": "t", "p": "p", "r2": "R²", "n": "n",
+    "significant": "significant (CI excludes 0)", "effect": "effect", "df1": "df1",
+    "df2": "df2", "F": "F", "np2": "partial η²", "eps_gg": "Greenhouse-Geisser ε",
+    "p_gg": "p (Greenhouse-Geisser)", "excluded_subjects": "subjects left out",
+    "mean": "mean", "se": "SE", "sd": "SD",
+    # the elbow exoskeleton's attempts (Delgado & Yihun)
+    "attempt": "attempt", "completed_by": "completed by", "takeover_time_s": "take-over time (s)",
+    "takeover_angle_deg": "take-over angle (deg)", "aim_deg": "aim (deg)",
+    "time_flexion_s": "time in flexion (s)", "time_rest_s": "time at rest (s)",
+    "time_extension_s": "time in extension (s)", "biceps_effort_pct": "biceps effort (%)",
+    "triceps_effort_pct": "triceps effort (%)", "model_accuracy_pct": "model accuracy (%)",
+    # the Emken experiment's effects (cm of step height, N of robot force)
+    "direct_effect_no_assist_step51_cm": "direct effect, no assistance, step 51 (cm)",
+    "direct_effect_no_assist_step401_cm": "direct effect, no assistance, step 401 (cm)",
+    "direct_effect_assisted_step151_cm": "direct effect, assisted, step 151 (cm)",
+    "aftereffect_step101_cm": "after-effect, step 101 (cm)",
+    "aftereffect_step451_cm": "after-effect, step 451 (cm)",
+    "aftereffect_catch_trials_mean_cm": "after-effect, mean of the catch trials (cm)",
+    "peak_robot_force_N": "peak robot force (N)",
+    "robot_force_step350_N": "robot force, step 350 (N)",
+}  # fmt: skip
+#: Columns whose cells name a quantity or metric by its key: shown by their labels too.
+_NAMING_COLUMNS = ("quantity", "metric")
+
+
+def human_label(key: str) -> str:
+    """The label of a table column or quantity (:data:`COLUMN_LABELS`); an unlisted key is
+    shown with spaces for its underscores rather than raw."""
+    return COLUMN_LABELS.get(key, key.replace("_", " "))
 
 
 def _change(table: pd.DataFrame, value: str, by: Sequence[str]) -> pd.DataFrame:
@@ -216,6 +271,11 @@ def _img(path: Path) -> str:
 def _table(df: pd.DataFrame, caption: str) -> str:
     if df.empty:
         return f"<p><em>{html.escape(caption)}: no data.</em></p>"
+    df = df.copy()
+    for name in _NAMING_COLUMNS:
+        if name in df.columns:
+            df[name] = df[name].map(lambda v: human_label(v) if isinstance(v, str) else v)
+    df.columns = [human_label(str(c)) for c in df.columns]
     body = df.to_html(index=False, float_format=lambda v: f"{v:.4g}", na_rep="", border=0)
     return f"<h3>{html.escape(caption)}</h3>{body}"
 
@@ -331,8 +391,11 @@ def patient_report(store: Store, code: str, out: Path) -> Path:
 
 def _patient_faults(store: Store, code: str) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Per session of a patient its status, fault count and abort reason; and all its faults."""
+    from asneeded.apps.cli.session import session_numbers
+
     rows, found = [], []
-    for number, info in enumerate(store.list_sessions(code), start=1):
+    numbers = session_numbers(store, code)
+    for info in store.list_sessions(code):
         detail = store.get_session(info.id)
         f = session_faults(detail)
         if not f.empty:
@@ -340,7 +403,7 @@ def _patient_faults(store: Store, code: str) -> tuple[pd.DataFrame, pd.DataFrame
         rows.append(
             {
                 "session_id": info.id,
-                "session": detail.manifest.get("session_number", number),
+                "session": numbers[info.id],
                 "status": str(detail.status),
                 "faults": len(f),
                 "aborted_because": abort_reason(detail) or "",
@@ -355,9 +418,10 @@ def _patient_faults(store: Store, code: str) -> tuple[pd.DataFrame, pd.DataFrame
 
 def session_report(store: Store, session_id: int, out: Path) -> Path:
     """One session: per DOF its summary, and its evaluation movements' quality."""
-    from asneeded.apps.cli.session import session_summary
+    from asneeded.apps.cli.session import session_label, session_summary
 
     s = session_summary(store, session_id)
+    label = session_label(session_id, s["patient"], s["session_number"])
     out.mkdir(parents=True, exist_ok=True)
     rows = [
         {
@@ -402,13 +466,13 @@ def session_report(store: Store, session_id: int, out: Path) -> Path:
         parts.append(_table(move, "Movement quality of the evaluation block"))
         parts += [_img(p) for p in _session_figures(store, session_id, out)]
     page = out / "report.html"
-    page.write_text(_page(f"Session {session_id}", parts), encoding="utf-8")
+    page.write_text(_page(label[0].upper() + label[1:], parts), encoding="utf-8")
     return page
 
 
 def _session_figures(store: Store, session_id: int, out: Path) -> list[Path]:
     """K_D and T_end over the session's training movements, per DOF."""
-    from asneeded.apps.figures.common import plt, save_figure
+    from asneeded.apps.figures.common import integer_ticks, plt, save_figure
 
     detail = store.get_session(session_id)
     per_dof: dict[str, list[dict[str, Any]]] = {}
@@ -421,12 +485,14 @@ def _session_figures(store: Store, session_id: int, out: Path) -> list[Path]:
     for ax, (dof, sums) in zip(axes.flat, per_dof.items(), strict=True):
         kd = [s.get("controller_kd", math.nan) * math.pi / 180 for s in sums]
         te = [s.get("controller_t_end", math.nan) for s in sums]
-        ax.plot(kd, color="tab:blue", lw=1)
+        moves = range(1, len(sums) + 1)  # the session's training movements, counted from 1
+        ax.plot(moves, kd, color="tab:blue", lw=1)
         ax.set_ylabel("K_D (N·m·s/deg)", color="tab:blue")
         ax2 = ax.twinx()
-        ax2.plot(te, color="tab:red", lw=1)
+        ax2.plot(moves, te, color="tab:red", lw=1)
         ax2.set_ylabel("T_end (s)", color="tab:red")
         ax.set_xlabel("training movement")
+        integer_ticks(ax)
         ax.set_title(dof, fontsize=10)
     fig.tight_layout()
     return [save_figure(fig, out / "session-kd-t-end.png")]

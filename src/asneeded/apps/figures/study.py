@@ -7,19 +7,34 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from asneeded.apps.figures.common import plt, save_figure
+from asneeded.apps.figures.common import integer_ticks, legend_below, plt, save_figure
 
 __all__ = ["plot_change_per_session", "plot_group_change", "plot_outcome_change"]
 
 _GROUP_COLORS = {"aan": "tab:red", "st": "tab:blue"}
 
 
-def _trend_line(ax: plt.Axes, x: np.ndarray, y: np.ndarray, color: str) -> None:
+def _trend_line(
+    ax: plt.Axes, x: np.ndarray, y: np.ndarray, color: str, what: str, unit: str = ""
+) -> float | None:
+    """The least-squares line of ``y`` on session, dashed, labelled in the legend with what it
+    fits and its slope per session; returns the slope (None with fewer than two points)."""
     ok = np.isfinite(y)
-    if ok.sum() >= 2:
-        slope, intercept = np.polyfit(x[ok], y[ok], 1)
-        xs = np.array([x[ok].min(), x[ok].max()])
-        ax.plot(xs, intercept + slope * xs, "--", color=color, lw=1, alpha=0.8)
+    if ok.sum() < 2:
+        return None
+    slope, intercept = np.polyfit(x[ok], y[ok], 1)
+    if abs(slope) * np.ptp(x[ok]) <= 1e-9 * max(np.abs(y[ok]).max(), 1e-300):
+        slope = 0.0  # flat: rounding noise of the fit is not a trend (no "+6.6e-18")
+    xs = np.array([x[ok].min(), x[ok].max()])
+    per = f" {unit}" if unit else ""
+    ax.plot(xs, intercept + slope * xs, "--", color=color, lw=1, alpha=0.8,
+            label=f"{what} regression: {slope:+.3g}{per} per session")  # fmt: skip
+    return float(slope)
+
+
+def _data_first(handles: list) -> list:
+    """The legend's entries: the data, then the regression lines (each in its drawing order)."""
+    return sorted(handles, key=lambda h: "regression" in str(h.get_label()))
 
 
 def plot_change_per_session(
@@ -27,28 +42,34 @@ def plot_change_per_session(
 ) -> Path:
     """Fig. 5: per DOF, the change in mean K_D (blue, left axis) and in the allotted time of the
     last task (red, right axis) relative to session 1, mean ± SE over subjects, with regression
-    lines. Inputs: :func:`asneeded.analysis.trends.change_from_first` tables with a ``dof``
-    column."""
+    lines (labelled with their slopes per session in the legend under each panel); sessions on
+    whole-number ticks. Inputs: :func:`asneeded.analysis.trends.change_from_first` tables with
+    a ``dof`` column."""
     dofs = sorted(set(kd_change["dof"]) | set(t_change["dof"]))
     cols = min(2, len(dofs)) or 1
     rows = int(np.ceil(len(dofs) / cols)) or 1
-    fig, axes = plt.subplots(rows, cols, figsize=(5.5 * cols, 3.6 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(6.0 * cols, 4.4 * rows), squeeze=False)
     for ax, dof in zip(axes.flat, dofs, strict=False):
         k = kd_change[kd_change["dof"] == dof]
         t = t_change[t_change["dof"] == dof]
         ax.errorbar(k["session"], k["mean"], yerr=k["se"], color="tab:blue", marker="o", ms=4,
                     capsize=2, label="ΔK_D")  # fmt: skip
-        _trend_line(ax, k["session"].to_numpy(float), k["mean"].to_numpy(float), "tab:blue")
+        _trend_line(ax, k["session"].to_numpy(float), k["mean"].to_numpy(float), "tab:blue",
+                    "ΔK_D", "N·m·s/deg")  # fmt: skip
         ax.set_ylabel("ΔK_D (N·m·s/deg)", color="tab:blue")
         ax2 = ax.twinx()
         ax2.errorbar(t["session"], t["mean"], yerr=t["se"], color="tab:red", marker="s", ms=4,
                      capsize=2, label="ΔT")  # fmt: skip
-        _trend_line(ax2, t["session"].to_numpy(float), t["mean"].to_numpy(float), "tab:red")
+        _trend_line(ax2, t["session"].to_numpy(float), t["mean"].to_numpy(float), "tab:red",
+                    "ΔT", "s")  # fmt: skip
         ax2.set_ylabel("ΔT (s)", color="tab:red")
         ax.axhline(0, color="0.8", lw=0.8)
         n = int(k["n"].max()) if len(k) else 0
         ax.set_title(f"{dof} (subjects: {n})", fontsize=10)
         ax.set_xlabel("session")
+        integer_ticks(ax)
+        handles = ax.get_legend_handles_labels()[0] + ax2.get_legend_handles_labels()[0]
+        legend_below(ax, _data_first(handles))
     for ax in list(axes.flat)[len(dofs) :]:
         ax.set_visible(False)
     fig.suptitle(title or "Change in feedback gain and allotted time relative to session 1")
@@ -60,23 +81,26 @@ def plot_group_change(
     change: pd.DataFrame, ylabel: str, path: str | Path, title: str = "", by: str = "controller"
 ) -> Path:
     """Figs. 6 and 9: the change relative to session 1 per session for each group (mean ± SE),
-    with each group's regression line. ``change`` has columns ``by``, session, mean, se, n, and
-    optionally ``dof`` (one panel per DOF)."""
+    with each group's regression line (labelled with its slope per session); sessions on
+    whole-number ticks, the legend under each panel. ``change`` has columns ``by``, session,
+    mean, se, n, and optionally ``dof`` (one panel per DOF)."""
     panels = sorted(change["dof"].unique()) if "dof" in change.columns else [None]
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), squeeze=False)
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 4.1), squeeze=False)
     for ax, dof in zip(axes.flat, panels, strict=True):
         part = change if dof is None else change[change["dof"] == dof]
         for group, g in part.groupby(by, sort=True):
             color = _GROUP_COLORS.get(str(group))
             ax.errorbar(g["session"], g["mean"], yerr=g["se"], marker="o", ms=4, capsize=2,
                         color=color, label=f"{str(group).upper()}")  # fmt: skip
-            _trend_line(ax, g["session"].to_numpy(float), g["mean"].to_numpy(float), color or "k")
+            _trend_line(ax, g["session"].to_numpy(float), g["mean"].to_numpy(float),
+                        color or "k", str(group).upper())  # fmt: skip
         ax.axhline(0, color="0.8", lw=0.8)
         ax.set_xlabel("session")
+        integer_ticks(ax)
         ax.set_ylabel(ylabel)
         if dof is not None:
             ax.set_title(dof, fontsize=10)
-        ax.legend(fontsize=8)
+        legend_below(ax, _data_first(ax.get_legend_handles_labels()[0]), ncol=1)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
