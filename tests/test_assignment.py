@@ -185,10 +185,46 @@ def imbalance_means(labels: list[str], df: pd.DataFrame, factors: list[str]) -> 
     return float(np.sum(np.abs(x[a].mean(0) - x[~a].mean(0)) / x.std(0, ddof=1)))
 
 
+COHORTS = 40  # cohorts of 16, each ranked exactly among its C(16, n_AAN) assignments
+
+
+def _percentiles(assign) -> np.ndarray:
+    """The balance percentile of ``assign(cohort, k)`` over COHORTS independent cohorts."""
+    out = []
+    for k in range(COHORTS):
+        df = _cohort(16, seed=100 + k)
+        out.append(balance_percentile(assign(df, k), df, ["age", "arat"], AGE_ARAT_BINS))
+    return np.array(out)
+
+
 def test_minimization_beats_most_assignments() -> None:
-    df = _cohort(16, seed=5)
-    out = minimize_assign(df, ["age", "arat"], bins=AGE_ARAT_BINS, p_best=1.0, seed=0)
-    assert balance_percentile(out, df, ["age", "arat"], AGE_ARAT_BINS) > 50.0
+    """Over many cohorts, not one: a random assignment's percentile is uniform on [0, 100]
+    (mean 50, SD 28.9 / sqrt(40) = 4.6 for the mean of 40; a quarter of them above 75), so a
+    mean above 85 and 30 of 40 cohorts above the 75th percentile are each many SDs beyond
+    chance. Deterministic minimization (p_best 1) must do both; the default random element
+    (p_best 0.8) still a mean above 65 (3 SD). The same statistics of random assignments, as a
+    control, stay near chance: the test can tell the two apart."""
+
+    def minimized(p_best: float):
+        return lambda df, k: minimize_assign(
+            df, ["age", "arat"], bins=AGE_ARAT_BINS, p_best=p_best, seed=k
+        )
+
+    best = _percentiles(minimized(1.0))
+    assert best.mean() > 85.0, best
+    assert np.sum(best > 75.0) >= 30, best
+    assert _percentiles(minimized(0.8)).mean() > 65.0
+
+    rng = np.random.default_rng(7)
+
+    def shuffled(df, k):
+        labels = np.array(["AAN", "ST"] * (len(df) // 2))
+        rng.shuffle(labels)
+        return list(labels)
+
+    chance = _percentiles(shuffled)
+    assert 35.0 < chance.mean() < 65.0, chance  # 50 +- 3.3 SD
+    assert np.sum(chance > 75.0) < 30
 
 
 def test_monte_carlo_close_to_exact() -> None:

@@ -266,18 +266,98 @@ def test_cli_runs_ten_sessions_and_lists_them(tmp_path, controller):
     )
     assert proc.returncode == 0, proc.stderr
     listed = json.loads(_cli("sessions", "list", "--json", env=env).stdout)
-    assert len(listed) == 10 and all(s["status"] == "completed" for s in listed)
-    assert {s["controller"] for s in listed} == {controller}
+    assert [(s["id"], s["session_number"]) for s in listed] == [(k, k) for k in range(1, 11)]
+    assert all(s["status"] == "completed" for s in listed)
+    assert {s["controller"] for s in listed} == {controller} and len(
+        {s["patient"] for s in listed}
+    ) == 1
     shown = json.loads(_cli("session", "show", str(listed[-1]["id"]), "--json", env=env).stdout)
     elbow = shown["dofs"]["elbow"]
     assert elbow["repetitions"] > 150  # 13.5 minutes of training
     assert not [e for e in shown["events"] if e["kind"] == "fault"]
+    cfg = TherapyConfig()  # the hold and the ST's wait the CLI runs with
+    protocol = ProtocolParams(session_minutes=15, setup_minutes=1.5)  # --minutes 15: set-up 1.5
+    with Store(tmp_path / "cli.db", create=False) as store:
+        details = [store.get_session(s["id"]) for s in listed]
+    previous = None
+    for detail in details:
+        assert detail.manifest["protocol"]["session_minutes"] == 15
+        training = [t for t in detail.trials if t.kind == "training"]
+        assert [t.kind for t in detail.trials[:10]] == ["calibration"] * 2 + ["evaluation"] * 8
+        assert [t.index for t in detail.trials] == list(range(len(detail.trials)))
+        # the session filled its budget: its last movement was started only because its
+        # planned duration fitted in what was left (a movement the AAN's recalculations
+        # lengthen is finished, not cut), and the next one would not have fitted
+        used = sum(t.ended_s - t.started_s + protocol.inter_trial_s for t in detail.trials)
+        last = training[-1]
+        before_last = used - (last.ended_s - last.started_s + protocol.inter_trial_s)
+        params = detail.manifest["controller"]["params"]["elbow"]
+        s = [t.summary for t in training]
+        if controller == "aan":
+            planned, nxt = (x + cfg.hold_s for x in (s[-1]["controller_t_end"],
+                                                     s[-1]["controller_t_end_next"]))  # fmt: skip
+        else:
+            planned = nxt = cfg.st_wait_s + params["t_st"] + cfg.hold_s
+        assert before_last + planned <= protocol.working_s + 1e-6 < used + nxt, (used, nxt)
+        if controller == "aan":
+            _check_aan_law(s, params)
+            if previous is not None:  # carried from the last session's last movement
+                assert s[0]["controller_kd"] == previous[-1]["controller_kd_next"]
+        else:
+            f_th = {x["controller_f_th"] for x in s}
+            assert len(f_th) == 1  # the therapist sets it between sessions only
+            if previous is not None:
+                assert f_th.pop() == pytest.approx(_st_next_threshold(previous, params))
+        previous = s
+    kd = [x["controller_kd"] for d in details for x in _training(d)] if controller == "aan" else []
     if controller == "aan":
-        assert elbow["final_t_end_s"] > 0 and elbow["mean_kd_nms_per_deg"] > 0
+        assert len(set(kd)) > 100  # it adapts: a gain that never moved would pass the law too
     else:
-        assert elbow["final_f_th_nm"] > 0
+        thresholds = [_training(d)[0]["controller_f_th"] for d in details]
+        assert len(set(thresholds)) > 1  # the threshold moved over the programme
     bad = _cli("session", "run", "--patient-preset", "nobody", env=env)
     assert bad.returncode == 2 and "preset" in bad.stderr
+
+
+def _training(detail) -> list[dict]:
+    return [t.summary for t in detail.trials if t.kind == "training"]
+
+
+def _check_aan_law(s: list[dict], params: dict) -> None:
+    """Every stored gain update is Frullo's eq. 6 as implemented (the formula's direction):
+    K_D' = clip(K_D + dK_max * clip((r_avg - r*) / (r* - r_min), +-limit), K_min, K_max), r* and
+    r_min fractions of the controller's range (the preset's nominal ROM, which the controller is
+    built with; the targets use the calibrated one); T_end grows by its step after a movement
+    without recalculation; each movement starts from the last one's K_D (and T_end, unless a
+    recalculation changed it during the movement)."""
+    nominal = preset("isci-moderate")["elbow"]
+    rom = float(nominal.rom_max_rad[0] - nominal.rom_min_rad[0])
+    r_star, r_min = params["r_star_frac"] * rom, params["r_min_frac"] * rom
+    for k, x in enumerate(s):
+        ratio = np.clip((x["controller_r_avg_rad"] - r_star) / (r_star - r_min),
+                        -params["ratio_limit"], params["ratio_limit"])  # fmt: skip
+        kd = np.clip(x["controller_kd"] + params["dkd_max"] * ratio, params["kd_min"],
+                     params["kd_max"])  # fmt: skip
+        assert x["controller_kd_next"] == pytest.approx(kd, rel=1e-9, abs=1e-12), k
+        t_end = x["controller_t_end"] + (
+            params["t_end_increase_s"] if x["controller_recalculations"] == 0 else 0.0
+        )
+        t_end = np.clip(t_end, params["t_end_min"], params["t_end_max"])
+        assert x["controller_t_end_next"] == pytest.approx(t_end, rel=1e-9), k
+        if k:
+            assert x["controller_kd"] == s[k - 1]["controller_kd_next"]
+            if x["controller_recalculations"] == 0:
+                assert x["controller_t_end"] == s[k - 1]["controller_t_end_next"]
+
+
+def _st_next_threshold(previous: list[dict], params: dict) -> float:
+    """The therapist's rule between ST sessions (SuccessFatiguePolicy): up a step after at least
+    90 % triggered movements with fatigue under 0.5, down a step under 60 %, within bounds."""
+    rate = np.mean([bool(x["completed"]) for x in previous])
+    fatigue = previous[-1]["patient_fatigue"]
+    f_th = previous[-1]["controller_f_th"]
+    f_th += 0.25 * (float(rate >= 0.9 and fatigue < 0.5) - float(rate < 0.6))
+    return float(np.clip(f_th, 0.05 * params["f_th_init"], params["f_th_max"]))
 
 
 def test_shards_on_threads_equal_one_runner():
