@@ -285,6 +285,3 @@ def test_cli_session_writes_figures_table_and_show_json(tmp_path):
     proc = _cli(*run[:-2], "--no-emg", "--out", str(tmp_path / "quiet"), env=env, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert not (tmp_path / "quiet" / "effort-biceps.png").exists()
-    bad = _cli("session", "run", "--device", "elbow-exo", "--patient-preset", "delgado-s1",
-               env=env, cwd=tmp_path)  # fmt: skip
-    assert bad.returncode == 2 and "fsr" in bad.stderr

@@ -18,10 +18,16 @@ session". Figs. 20-24 show one bar per trial and a red line at the mean.
 - ``"raw"``: the largest absolute sample of the session; every bar is then at most 100 %, but
   one artefact spike sets the scale for the whole session.
 
+Which trials the maximum is taken over is a parameter too (``EffortParams.amc_over``): the paper
+takes it over "the rehabilitation session", the passive training trials included
+(``"session"``, default); ``"attempts"`` (the attempted trials only, asneeded's reading before)
+and ``"training"`` are the alternatives.
+
 The RMS is taken of the signal as given (volts): band-pass filtering and offset removal are the
-caller's job. The paper's red line is described as the mean "during the training trials"; here
-``Effort.mean_percent`` is the mean of the per-trial percentages of the trials passed in (pass
-the trials you want the line to summarize).
+caller's job. The trials are passed in session order with the ``n_training`` training trials
+first; the paper's red line is "the mean value for the RMS of the sEMG signals during the
+training trials" (``Effort.training_mean_percent``); without training trials the line falls back
+to the mean of all trials (``Effort.line_percent``).
 """
 
 from __future__ import annotations
@@ -35,9 +41,20 @@ from numpy.typing import ArrayLike, NDArray
 
 from asneeded._validation import ParameterError, finite_series, positive_number
 
-__all__ = ["AMC_CHOICES", "Effort", "EffortParams", "moving_rms", "rms", "session_effort"]
+__all__ = [
+    "AMC_CHOICES",
+    "AMC_OVER_CHOICES",
+    "Effort",
+    "EffortParams",
+    "effort_from_stats",
+    "moving_rms",
+    "rms",
+    "session_effort",
+]
 
 AMC_CHOICES = ("trial-rms", "envelope", "raw", "mvc")
+#: Over which trials the AMC's maximum is taken (sect. 5.4: "during the rehabilitation session").
+AMC_OVER_CHOICES = ("session", "attempts", "training")
 #: Smallest AMC the effort is normalized by, V: the smallest normal double (below it, the
 #: RMS of a signal of subnormal samples rounds to 0 or to a few bits).
 TINY_V = float(np.finfo(np.float64).tiny)
@@ -98,11 +115,14 @@ class EffortParams:
             (``mvc_rms_v``, the RMS of that recording) instead of the session's maximum.
         envelope_window_s: window of the moving RMS for ``amc="envelope"`` (s).
         mvc_rms_v: the MVC's sEMG RMS (units of the signal) for ``amc="mvc"``.
+        amc_over: the trials the maximum is taken over: ``"session"`` (every trial, the
+            passive training included: the paper's), ``"attempts"`` or ``"training"``.
     """
 
     amc: str = "trial-rms"
     envelope_window_s: float = 0.25
     mvc_rms_v: float | None = None
+    amc_over: str = "session"
 
     def __post_init__(self) -> None:
         if self.amc not in AMC_CHOICES:
@@ -120,6 +140,11 @@ class EffortParams:
                 f"envelope_window_s must be a finite number of seconds > 0; got {window:g}"
             )
         object.__setattr__(self, "envelope_window_s", window)
+        if self.amc_over not in AMC_OVER_CHOICES:
+            raise ParameterError(
+                f"amc_over must be one of {', '.join(repr(c) for c in AMC_OVER_CHOICES)}; got "
+                f"{self.amc_over!r}"
+            )
         if self.amc == "mvc":
             if self.mvc_rms_v is None:
                 raise ParameterError("amc='mvc' needs mvc_rms_v, the RMS of the MVC recording")
@@ -133,11 +158,13 @@ class Effort:
     """Effort of one muscle over the trials of a session (sect. 5.4, Figs. 20-24).
 
     Attributes:
-        rms_v: RMS of each trial's sEMG (V), one value per trial.
+        rms_v: RMS of each trial's sEMG (V), one value per trial, the training trials first.
         amc_v: acceptable muscle contraction, the normalizer (V).
         percent: effort of each trial, 100 × rms_v / amc_v (% of AMC).
-        mean_percent: mean of ``percent`` over the trials (% of AMC): the figures' red line.
+        mean_percent: mean of ``percent`` over all the trials (% of AMC).
         muscle: the muscle the sEMG was recorded from.
+        n_training: how many of the trials (the first ones) are training trials.
+        amc_over: the trials the AMC was taken over (:attr:`EffortParams.amc_over`).
     """
 
     rms_v: NDArray[np.float64]
@@ -145,6 +172,24 @@ class Effort:
     percent: NDArray[np.float64]
     mean_percent: float
     muscle: str
+    n_training: int = 0
+    amc_over: str = "session"
+
+    @property
+    def training_mean_percent(self) -> float:
+        """Mean effort of the training trials (% of AMC; NaN without any): the red line."""
+        return float(np.mean(self.percent[: self.n_training])) if self.n_training else math.nan
+
+    @property
+    def attempts_mean_percent(self) -> float:
+        """Mean effort of the trials after the training ones (% of AMC; NaN without any)."""
+        rest = self.percent[self.n_training :]
+        return float(np.mean(rest)) if rest.size else math.nan
+
+    @property
+    def line_percent(self) -> float:
+        """Where the figures' red line goes: the training mean, else the mean of all trials."""
+        return self.training_mean_percent if self.n_training else self.mean_percent
 
 
 def session_effort(
@@ -152,10 +197,12 @@ def session_effort(
     sample_rate_hz: float,
     muscle: str = "biceps",
     params: EffortParams = EffortParams(),
+    n_training: int = 0,
 ) -> Effort:
     """Per-trial sEMG RMS (V) of one muscle, normalized by the session's AMC (% of AMC).
 
-    ``trials`` holds one 1-D sEMG signal (V) per trial, sampled at ``sample_rate_hz`` (Hz).
+    ``trials`` holds one 1-D sEMG signal (V) per trial, sampled at ``sample_rate_hz`` (Hz), in
+    session order; the first ``n_training`` are the passive training trials.
     """
     if not isinstance(params, EffortParams):
         raise ParameterError(f"params must be an EffortParams, got {type(params).__name__}")
@@ -175,29 +222,84 @@ def session_effort(
     signals = [_signal(f"trial {i + 1} (of {len(trials)})", t) for i, t in enumerate(trials)]
     if not signals:
         raise ParameterError("trials is empty: the effort needs at least one trial of sEMG")
-
+    if (
+        isinstance(n_training, bool)
+        or not isinstance(n_training, int | np.integer)
+        or not 0 <= n_training <= len(signals)
+    ):
+        raise ParameterError(
+            f"n_training must be a whole number from 0 to the {len(signals)} trials, got "
+            f"{n_training!r}"
+        )
     rms_v = np.array([rms(s) for s in signals])
-    if params.amc == "trial-rms":
-        amc_v = float(np.max(rms_v))
-    elif params.amc == "envelope":
+    if params.amc == "envelope":
         window = max(1, round(params.envelope_window_s * rate))
-        amc_v = float(max(np.max(moving_rms(s, window)) for s in signals))
+        peaks = np.array([float(np.max(moving_rms(s, window))) for s in signals])
     elif params.amc == "raw":
-        amc_v = float(max(np.max(np.abs(s)) for s in signals))
-    else:  # "mvc": a maximal voluntary contraction measured apart (may exceed 100 % rarely)
-        amc_v = float(params.mvc_rms_v)
+        peaks = np.array([float(np.max(np.abs(s))) for s in signals])
+    else:
+        peaks = rms_v
+    largest = max(float(np.max(np.abs(s))) for s in signals)
+    return effort_from_stats(
+        rms_v, peaks, muscle, params, int(n_training), largest_sample_v=largest
+    )
+
+
+def effort_from_stats(
+    rms_v: ArrayLike,
+    peak_v: ArrayLike,
+    muscle: str = "biceps",
+    params: EffortParams = EffortParams(),
+    n_training: int = 0,
+    *,
+    largest_sample_v: float | None = None,
+) -> Effort:
+    """The :class:`Effort` from per-trial statistics (as a store keeps them): each trial's RMS
+    (V) and its largest value of the AMC's kind (V: the envelope's maximum for ``"envelope"``,
+    the largest absolute sample for ``"raw"``; ignored for ``"trial-rms"`` and ``"mvc"``), in
+    session order with the ``n_training`` training trials first. ``largest_sample_v``, the
+    session's largest absolute sample (V), only words the error of an AMC that is too small."""
+    rms_arr = np.array(_signal("rms_v", rms_v), dtype=np.float64)
+    peaks = np.array(_signal("peak_v", peak_v), dtype=np.float64)
+    if peaks.shape != rms_arr.shape:
+        raise ParameterError(
+            f"rms_v and peak_v need one value per trial, got {rms_arr.size} and {peaks.size}"
+        )
+    if params.amc == "trial-rms":
+        peaks = rms_arr
+    n = rms_arr.size
+    if (
+        isinstance(n_training, bool)
+        or not isinstance(n_training, int | np.integer)
+        or not (0 <= n_training <= n)
+    ):
+        raise ParameterError(
+            f"n_training must be a whole number from 0 to the {n} trials, got {n_training!r}"
+        )
+    n_training = int(n_training)
+    index = {"session": slice(0, n), "attempts": slice(n_training, n),
+             "training": slice(0, n_training)}[params.amc_over]  # fmt: skip
+    over = peaks[index]
+    if not over.size and params.amc != "mvc":
+        raise ParameterError(
+            f"amc_over={params.amc_over!r} but the session has no such trials "
+            f"({n_training} training of {n})"
+        )
+    # "mvc": a maximal voluntary contraction measured apart (may exceed 100 %)
+    amc_v = float(params.mvc_rms_v) if params.amc == "mvc" else float(np.max(over))
     if amc_v < TINY_V:
-        peak_v = max(float(np.max(np.abs(s))) for s in signals)
-        if peak_v == 0.0:
+        peak = float(np.max(peaks)) if largest_sample_v is None else largest_sample_v
+        if peak == 0.0:
             raise ParameterError(
                 f"the AMC ({params.amc}) is 0 V: every sEMG sample of the session is zero, so "
                 "the effort cannot be normalized (is the sensor connected?)"
             )
         raise ParameterError(
-            f"the AMC ({params.amc}) is {amc_v:.3g} V (largest sample {peak_v:.3g} V), below "
+            f"the AMC ({params.amc}) is {amc_v:.3g} V (largest sample {peak:.3g} V), below "
             f"the resolution of a double ({TINY_V:.3g} V): the effort cannot be normalized (is "
             "the sEMG in volts?)"
         )
+    rms_v = rms_arr
     percent = 100.0 * (rms_v / amc_v)  # the ratio first: the largest trial-rms is exactly 100
     rms_v.setflags(write=False)
     percent.setflags(write=False)
@@ -207,4 +309,6 @@ def session_effort(
         percent=percent,
         mean_percent=float(np.mean(percent)),
         muscle=muscle,
+        n_training=n_training,
+        amc_over=params.amc_over,
     )

@@ -24,7 +24,15 @@ divider V = V_s · R_fixed / (R_fixed + R(F)) with R_fixed = 10 kΩ, V_s = 5 V; 
 
 sEMG: each muscle's activation a (biceps: flexion torque / flexion strength; triceps: extension
 torque / extension strength, from the patient's voluntary torque) modulates band-limited
-(20–450 Hz) Gaussian noise: emg = (baseline + gain · a) · n(t), in mV.
+(20–450 Hz) Gaussian noise: emg = (baseline + gain · a) · n(t), in mV; the baseline is the
+instrument's floor (device), the gain the subject's (:class:`StrappedArm`).
+
+The strapped-in arm (:class:`StrappedArm`, subject-specific; the defaults are a calm arm) adds
+what the joint model does not hold: the forearm shifting on the holder's pad (a slow contact
+force on the FSR), guarding (an involuntary flexor hold that fades while the subject gets used
+to the exoskeleton) and the sEMG amplitude of its muscles. The joint model's spasticity (a
+velocity-dependent resistance to stretch) is a stretch reflex: the sEMG of the stretched muscle
+shows it.
 
 Units in names: degrees and deg/s at the operator's side (the paper's GUI), rad inside the
 patient model, N, V, mV, s.
@@ -43,7 +51,7 @@ from asneeded._validation import ParameterError
 from asneeded.devices.base import DeviceInfo, Sample
 from asneeded.models.joint_patient import JointPatients
 
-__all__ = ["ElbowExo", "ElbowExoParams", "ExoSample", "fsr_voltage"]
+__all__ = ["ElbowExo", "ElbowExoParams", "ExoSample", "StrappedArm", "fsr_voltage"]
 
 DEG = math.pi / 180.0
 
@@ -72,10 +80,9 @@ class ElbowExoParams:
         divider_ohm, supply_v, adc_bits: the read-out chain.
         force_noise_n: standard deviation of the fast force noise, N; adc_noise_counts: of the
             ADC.
-        contact_noise_n, contact_noise_hz: a slow fluctuation of the force on the FSR (the
-            forearm shifting on the holder's pad, resting tone), standard deviation (N) and
-            bandwidth (Hz) of a first-order (Ornstein-Uhlenbeck) process.
-        emg_baseline_mv, emg_gain_mv: sEMG amplitude at rest and per unit activation, mV.
+        emg_baseline_mv: sEMG floor of the instrument (electrodes, amplifier, ECG cross-talk),
+            mV RMS; the amplitude per unit activation is the subject's
+            (:attr:`StrappedArm.emg_gain_mv`).
         emg_band_hz: sEMG band (low, high), Hz.
     """
 
@@ -101,10 +108,7 @@ class ElbowExoParams:
     adc_bits: int = 10
     force_noise_n: float = 0.15
     adc_noise_counts: float = 1.0
-    contact_noise_n: float = 0.5
-    contact_noise_hz: float = 2.0
     emg_baseline_mv: float = 0.01
-    emg_gain_mv: float = 1.0
     emg_band_hz: tuple[float, float] = (20.0, 450.0)
 
     def __post_init__(self) -> None:
@@ -117,14 +121,13 @@ class ElbowExoParams:
             "motor_steps_per_rev", "microsteps", "gear_ratio", "holding_torque_nm",
             "max_speed_deg_s", "rate_hz", "physics_hz", "emg_hz", "strap_stiffness_nm_rad",
             "lever_arm_m", "fsr_r1n_ohm", "fsr_beta", "fsr_min_force_n", "divider_ohm",
-            "supply_v", "adc_bits", "emg_gain_mv",
+            "supply_v", "adc_bits",
         )  # fmt: skip
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ParameterError(f"elbow exoskeleton {name} must be > 0")
         nonneg = (
             "strap_damping_nms", "force_noise_n", "adc_noise_counts", "emg_baseline_mv",
-            "contact_noise_n", "contact_noise_hz",
         )  # fmt: skip
         for name in nonneg:
             if getattr(self, name) < 0:
@@ -145,6 +148,42 @@ class ElbowExoParams:
     def step_deg(self) -> float:
         """Joint angle per microstep, deg."""
         return 360.0 / (self.motor_steps_per_rev * self.microsteps * self.gear_ratio)
+
+
+@dataclass(frozen=True)
+class StrappedArm:
+    """What the strapped-in arm does beyond the joint model, as the exoskeleton's sensors see it
+    (subject-specific: :mod:`asneeded.models.delgado_subjects`; the defaults are a calm arm).
+
+    Attributes:
+        contact_noise_n, contact_noise_hz: the forearm shifting on the holder's pad: a slow
+            fluctuation of the force on the FSR, standard deviation (N) and bandwidth (Hz) of a
+            first-order (Ornstein-Uhlenbeck) process.
+        guard_nm, guard_tau_s: guarding: a subject not yet used to the exoskeleton does not
+            relax at once but holds the forearm up a little, a flexor torque on the limb of
+            ``guard_nm`` (N·m) at the start of the session that fades as exp(−t/guard_tau_s)
+            (s); the biceps' sEMG shows it. 0: relaxed from the start.
+        emg_gain_mv: sEMG amplitude (RMS) of a muscle at full activation, mV (the muscle's
+            remaining motor units: small for an atrophied or dystrophic muscle).
+    """
+
+    contact_noise_n: float = 0.5
+    contact_noise_hz: float = 2.0
+    guard_nm: float = 0.0
+    guard_tau_s: float = 10.0
+    emg_gain_mv: float = 1.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ParameterError(f"strapped arm {f.name} must be a finite number, got {v!r}")
+        for name in ("contact_noise_n", "contact_noise_hz", "guard_nm"):
+            if getattr(self, name) < 0:
+                raise ParameterError(f"strapped arm {name} must be >= 0, got {getattr(self, name)}")
+        for name in ("guard_tau_s", "emg_gain_mv"):
+            if not getattr(self, name) > 0:
+                raise ParameterError(f"strapped arm {name} must be > 0, got {getattr(self, name)}")
 
 
 def fsr_voltage(force_n: NDArray[np.float64], p: ElbowExoParams) -> NDArray[np.float64]:
@@ -185,9 +224,11 @@ class ElbowExo:
         *,
         seed: int = 0,
         start_deg: float = 0.0,
+        arm: StrappedArm | None = None,
     ) -> None:
         p = params or ElbowExoParams()
         self.params = p
+        self.arm = arm or StrappedArm()
         self.patients = patients
         n = patients.n
         self._info = DeviceInfo(
@@ -271,6 +312,10 @@ class ElbowExo:
         per_tick = self._speed * dt / step_rad  # steps per physics tick
         holder = np.zeros(pts.n)
         vol = np.zeros((self._sub, pts.n))
+        # guarding (StrappedArm): an involuntary flexor hold fading from the session's start
+        t_ticks = self.t_s + dt * np.arange(1, self._sub + 1)
+        guard = self.arm.guard_nm * np.exp(-t_ticks / self.arm.guard_tau_s)
+        spas = np.zeros((self._sub, pts.n))  # the stretch reflex's torque of each tick
         for k in range(self._sub):
             # the step train; the mechanical range stops the stepper (it stalls at the end stop)
             self._pos_steps = np.clip(self._pos_steps + per_tick, lo_steps, hi_steps)
@@ -278,25 +323,33 @@ class ElbowExo:
             theta = self._steps * step_rad
             st = pts.state
             tau = k_s * (theta - st.angle) + b_s * (self._speed - st.velocity)  # the straps
-            pts.step(tau, dt)
+            pts.step(tau + guard[k], dt)  # guarding acts on the limb, the straps hold it
             holder += tau
-            vol[k] = pts.state.torque
+            vol[k] = pts.state.torque + guard[k]  # the sEMG sees voluntary and guarding
+            spas[k] = self._reflex_nm(pts.state.velocity)
         self._holder_nm = holder / self._sub
-        self._synthesize_emg(vol)
+        self._synthesize_emg(vol, spas)
         self._read_fsr()
         self.t_s += 1.0 / p.rate_hz
+
+    def _reflex_nm(self, velocity: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The spastic (stretch-reflex) torque of the joint model at ``velocity`` (rad/s), N·m,
+        signed as the muscle that makes it (+ = flexors, resisting extension)."""
+        pp = self.patients.params
+        over = np.maximum(np.abs(velocity) - pp.spasticity_threshold_rad_s, 0.0)
+        return np.where(velocity < 0, pp.spasticity_neg_nms * over, -pp.spasticity_pos_nms * over)
 
     # -- sensors --------------------------------------------------------------------------------
 
     def _read_fsr(self) -> None:
-        p = self.params
+        p, arm = self.params, self.arm
         n = self.patients.n
-        a = math.exp(-2.0 * math.pi * p.contact_noise_hz / p.rate_hz)
+        a = math.exp(-2.0 * math.pi * arm.contact_noise_hz / p.rate_hz)
         self._contact = a * self._contact + math.sqrt(1.0 - a * a) * self._rng.standard_normal(n)
         force = p.load_share * np.maximum(self._holder_nm, 0.0) / p.lever_arm_m
         force = (
             force
-            + p.contact_noise_n * self._contact
+            + arm.contact_noise_n * self._contact
             + p.force_noise_n * self._rng.standard_normal(n)
         )
         full = 2**p.adc_bits - 1
@@ -305,13 +358,18 @@ class ElbowExo:
         self._fsr_counts = np.clip(counts, 0, full).astype(np.int64)
         self._fsr_v = self._fsr_counts * (p.supply_v / full)
 
-    def _synthesize_emg(self, vol: NDArray[np.float64]) -> None:
-        """sEMG of the last period from the voluntary torque of each physics tick."""
+    def _synthesize_emg(self, vol: NDArray[np.float64], reflex: NDArray[np.float64]) -> None:
+        """sEMG of the last period from each physics tick's muscle torque: the voluntary (and
+        guarding) torque, and the stretch reflex of a spastic muscle (the joint model's
+        spasticity is that reflex: a flexor stretched by an extension contracts, and the other
+        way round)."""
         p, pts = self.params, self.patients
         s_pos, s_neg = pts.strength_nm
+        flex = np.maximum(vol, 0.0) + np.maximum(reflex, 0.0)
+        ext = np.maximum(-vol, 0.0) + np.maximum(-reflex, 0.0)
         act = {
-            "biceps": np.clip(vol / np.maximum(s_pos, 1e-9), 0.0, 1.0),
-            "triceps": np.clip(-vol / np.maximum(s_neg, 1e-9), 0.0, 1.0),
+            "biceps": np.clip(flex / np.maximum(s_pos, 1e-9), 0.0, 1.0),
+            "triceps": np.clip(ext / np.maximum(s_neg, 1e-9), 0.0, 1.0),
         }
         m = self._emg_per
         for i, muscle in enumerate(("biceps", "triceps")):
@@ -323,7 +381,8 @@ class ElbowExo:
             )
             white = self._rng.standard_normal((m, pts.n))
             band, self._emg_zi[i] = signal.sosfilt(self._emg_sos, white, axis=0, zi=self._emg_zi[i])
-            self._emg[muscle] = (p.emg_baseline_mv + p.emg_gain_mv * a) * band / self._band_rms
+            gain = self.arm.emg_gain_mv
+            self._emg[muscle] = (p.emg_baseline_mv + gain * a) * band / self._band_rms
 
     def read(self) -> ExoSample:
         """The latest sample: step-counted angle, commanded speed, FSR, last period's sEMG."""

@@ -20,10 +20,15 @@ bottom; a passive pass that reaches its limit, or a latched supervisor fault, en
 as "aborted" with the reason recorded (an event of kind "session", cause "aborted"). A whole
 session therefore ends within :func:`session_time_bound_s` of simulated time.
 
-Effort (sect. 5.4): per attempted trial the RMS of the biceps and triceps sEMG (mV), normalized
-by the acceptable muscle contraction (:mod:`asneeded.analysis.effort`); each trial's summary keeps
-its RMS, its largest envelope value and its largest sample, so that every AMC choice can be
-recomputed from the store.
+Effort (sect. 5.4): per trial, the passive training repetitions included ("the sEMG values ...
+were recorded during the experiments"), the RMS of the biceps and triceps sEMG (mV), normalized
+by the acceptable muscle contraction, by default the largest of the whole session
+(:mod:`asneeded.analysis.effort`); each trial's summary keeps its RMS, its largest envelope value
+and its largest sample, so that every AMC choice can be recomputed from the store
+(:func:`stored_effort`).
+
+Each session records its number among the patient's sessions (``session_number``, 1 for the
+first), as the MAHI Exo-II sessions do.
 """
 
 from __future__ import annotations
@@ -37,7 +42,13 @@ import numpy as np
 
 import asneeded
 from asneeded._validation import ParameterError
-from asneeded.analysis.effort import Effort, EffortParams, moving_rms, session_effort
+from asneeded.analysis.effort import (
+    Effort,
+    EffortParams,
+    effort_from_stats,
+    moving_rms,
+    session_effort,
+)
 from asneeded.control.fsr_aan import ATTEMPT, DEG, FSRAssistController, FSRAssistParams
 from asneeded.control.fsr_intent import FSRFilter, FSRIntentModel
 from asneeded.devices.elbow_exo import ElbowExo, ElbowExoParams
@@ -63,6 +74,7 @@ __all__ = [
     "run_exo_session",
     "session_time_bound_s",
     "speed_limits_deg_s",
+    "stored_effort",
     "validate_strategy",
 ]
 
@@ -235,7 +247,9 @@ class _Rig:
             self.patients = JointPatients(params, state=JointPatientState.from_dict(state))
         self.exo_params = cfg.exo
         s = cfg.strategy
-        self.exo = ElbowExo(self.patients, self.exo_params, seed=seed, start_deg=s.rom_min_deg)
+        self.exo = ElbowExo(
+            self.patients, self.exo_params, seed=seed, start_deg=s.rom_min_deg, arm=self.subject.arm
+        )
         speed = s.speed_deg_s * DEG
         limits = SupervisorLimits(
             (s.rom_min_deg - 3.0) * DEG,
@@ -299,13 +313,21 @@ def run_exo_session(
     seed: int = 0,
     stop_requested: Callable[[float], bool] | None = None,
     on_trial: Callable[[dict[str, Any]], None] | None = None,
+    on_progress: Callable[[int, int, str], None] | None = None,
 ) -> ExoSessionReport:
     """Run one exoskeleton session for a stored virtual subject; record it; return its report.
 
     ``stop_requested(t_s)`` is asked every period: True is the operator's Stop (through the
     supervisor: the speed fades to zero, the session ends as "aborted", every finished trial is
-    stored).
+    stored). ``on_progress(done, total, what)`` is told after each training repetition and each
+    attempt (``total`` = training repetitions + attempts).
     """
+    total_steps = cfg.training_reps + cfg.trials
+
+    def progress(done: int, what: str) -> None:
+        if on_progress is not None:
+            on_progress(done, total_steps, what)
+
     patient = store.get_patient(patient_code)
     if patient.preset is None:
         raise ParameterError(f"patient {patient_code} has no virtual-subject preset to simulate")
@@ -323,9 +345,12 @@ def run_exo_session(
             "model": dict(cfg.model),
             "filter_cutoff_hz": cfg.filter_cutoff_hz,
             "effort_amc": cfg.effort.amc,
+            "effort_amc_over": cfg.effort.amc_over,
             "effort_mvc_rms_v": cfg.effort.mvc_rms_v,
+            "effort_envelope_window_s": cfg.effort.envelope_window_s,
         },
         "patient": {"preset": patient.preset},
+        "session_number": len(store.list_sessions(patient_code)) + 1,
         "supervisor": rig.supervisor.limits.to_dict(),
         "seed": seed,
         "dofs": ["elbow"],
@@ -356,18 +381,26 @@ def run_exo_session(
         train_angle, train_fsr = [], []
         speed = s.speed_deg_s * DEG
         pass_limit = pass_time_limit_s(s)
+        emg_trials: dict[str, list[np.ndarray]] = {m: [] for m in MUSCLES}  # every trial's sEMG
         for rep in range(cfg.training_reps):
             started = rig.t
             trial_starts.append((index, started))
             cols: dict[str, list[float]] = {k: [] for k in ("time_s", "angle_deg", "fsr_v")}
+            rep_emg: dict[str, list[np.ndarray]] = {m: [] for m in MUSCLES}
 
-            def keep(sample: Any, cols: dict[str, list[float]] = cols) -> None:
+            def keep(
+                sample: Any,
+                cols: dict[str, list[float]] = cols,
+                rep_emg: dict[str, list[np.ndarray]] = rep_emg,
+            ) -> None:
                 f = float(filt.filter(float(sample.fsr_v[0]))[0])
                 cols["time_s"].append(rig.t)
                 cols["angle_deg"].append(float(rig.exo.angle_deg[0]))
                 cols["fsr_v"].append(float(sample.fsr_v[0]))
                 train_angle.append(float(rig.exo.angle_deg[0]))
                 train_fsr.append(f)
+                for m in MUSCLES:
+                    rep_emg[m].append(sample.emg_mv[m][:, 0])
 
             reached = all(
                 rig.drive_to(end, speed, pass_limit, stop_now, keep)
@@ -376,6 +409,11 @@ def run_exo_session(
             summary: dict[str, Any] = {"repetition": rep + 1}
             if not reached:
                 summary.update(completed_by="timeout", time_limit_s=pass_limit)
+            if cfg.emg:
+                for m in MUSCLES:
+                    raw = np.concatenate(rep_emg[m]) if rep_emg[m] else np.zeros(1)
+                    emg_trials[m].append(raw)
+                    summary.update(_emg_stats(m, raw, cfg, rig.exo_params.emg_hz))
             store.record_trial(
                 sid,
                 index,
@@ -395,6 +433,7 @@ def run_exo_session(
                     index,
                 )
             index += 1
+            progress(rep + 1, f"training {rep + 1}/{cfg.training_reps}")
         theta_tr, fsr_tr = np.asarray(train_angle), np.asarray(train_fsr)
         model = FSRIntentModel(**cfg.model).fit(theta_tr, fsr_tr)  # Algorithm 1
         accuracy = model.accuracy(theta_tr, fsr_tr)  # eq. 7 on the training data
@@ -414,7 +453,6 @@ def run_exo_session(
         rng = np.random.default_rng([seed, 7])
         sub = rig.subject
         trials: list[dict[str, Any]] = []
-        emg_trials: dict[str, list[np.ndarray]] = {m: [] for m in MUSCLES}
         series: dict[str, list] = {k: [] for k in ("t_s", "angle_deg", "fsr_v", "region")}
         takeovers: list[float] = []
         starts: list[float] = []
@@ -490,10 +528,7 @@ def run_exo_session(
                 for m in MUSCLES:
                     raw = np.concatenate(emg[m]) if emg[m] else np.zeros(1)
                     emg_trials[m].append(raw)
-                    win = max(1, round(cfg.effort.envelope_window_s * rig.exo_params.emg_hz))
-                    summary[f"{m}_rms_mv"] = float(np.sqrt(np.mean(raw * raw)))
-                    summary[f"{m}_envelope_max_mv"] = float(np.max(moving_rms(raw, win)))
-                    summary[f"{m}_max_abs_mv"] = float(np.max(np.abs(raw)))
+                    summary.update(_emg_stats(m, raw, cfg, rig.exo_params.emg_hz))
             summary = {key: json_value(v) for key, v in summary.items()}
             store.record_trial(
                 sid,
@@ -526,14 +561,19 @@ def run_exo_session(
                     )
             index += 1
             trials.append(summary)
+            progress(cfg.training_reps + k + 1, f"attempt {k + 1}/{cfg.trials}")
             if on_trial is not None:
                 on_trial(summary)
         effort = {}
-        if cfg.emg:
+        if cfg.emg:  # sect. 5.4: every trial of the session, the training ones first
             rate = rig.exo_params.emg_hz
-            effort = {m: session_effort(emg_trials[m], rate, m, cfg.effort) for m in MUSCLES}
+            n_tr = cfg.training_reps
+            effort = {
+                m: session_effort(emg_trials[m], rate, m, cfg.effort, n_training=n_tr)
+                for m in MUSCLES
+            }
             for m, eff in effort.items():
-                for tr, pct in zip(trials, eff.percent.tolist(), strict=True):
+                for tr, pct in zip(trials, eff.percent[n_tr:].tolist(), strict=True):
                     tr[f"{m}_effort_pct"] = pct
     except _StoppedError:
         operator_stop()
@@ -578,6 +618,54 @@ def run_exo_session(
             "starts_s": np.asarray(starts),
         },
     )
+
+
+def _emg_stats(muscle: str, raw: np.ndarray, cfg: ExoSessionConfig, rate_hz: float) -> dict:
+    """A trial's sEMG statistics kept in its summary (mV): RMS, largest envelope, largest
+    sample (what each AMC choice needs)."""
+    win = max(1, round(cfg.effort.envelope_window_s * rate_hz))
+    return {
+        f"{muscle}_rms_mv": float(np.sqrt(np.mean(raw * raw))),
+        f"{muscle}_envelope_max_mv": float(np.max(moving_rms(raw, win))),
+        f"{muscle}_max_abs_mv": float(np.max(np.abs(raw))),
+    }
+
+
+_PEAK_FIELD = {"trial-rms": "rms_mv", "envelope": "envelope_max_mv", "raw": "max_abs_mv"}
+
+
+def stored_effort(
+    trials: list[tuple[str, dict[str, Any]]],
+    protocol: dict[str, Any],
+    params: EffortParams | None = None,
+) -> dict[str, Effort]:
+    """The effort per muscle of a stored session from its trials' summaries, as (kind, summary)
+    in session order: the AMC choice is the manifest's protocol's unless ``params`` is given.
+    A session stored before the training sEMG was kept has only attempts: then its training
+    has no bars (``n_training`` 0). Muscles without statistics are left out."""
+    if params is None:
+        mvc = protocol.get("effort_mvc_rms_v")
+        params = EffortParams(
+            amc=protocol.get("effort_amc", "trial-rms"),
+            amc_over=protocol.get("effort_amc_over", "attempts"),  # older sessions: attempts
+            envelope_window_s=protocol.get("effort_envelope_window_s", 0.25),
+            mvc_rms_v=mvc,
+        )
+    out = {}
+    for m in MUSCLES:
+        kept = [(k, t) for k, t in trials if t.get(f"{m}_rms_mv") is not None]
+        if not kept:
+            continue
+        n_tr = sum(1 for k, _ in kept if k == "passive-training")
+        kept = sorted(kept, key=lambda kt: kt[0] != "passive-training")  # training first
+        field = _PEAK_FIELD.get(params.amc, "rms_mv")
+        rms_v = [float(t[f"{m}_rms_mv"]) for _, t in kept]
+        peaks = [float(t.get(f"{m}_{field}", t[f"{m}_rms_mv"])) for _, t in kept]
+        p = params
+        if n_tr == 0 and p.amc_over == "training":
+            raise ParameterError("amc_over='training' but the session stored no training sEMG")
+        out[m] = effort_from_stats(rms_v, peaks, m, p, n_tr)
+    return out
 
 
 def _trial_at(starts: list[tuple[int, float]], time_s: float) -> int | None:

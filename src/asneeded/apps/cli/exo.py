@@ -4,6 +4,7 @@ five virtual subjects against the paper's reported behaviour."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import signal
@@ -14,6 +15,7 @@ from typing import Any
 import numpy as np
 import typer
 from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from asneeded._validation import ParameterError
@@ -33,7 +35,7 @@ from asneeded.store import Store
 
 exo_app = typer.Typer(help="The task-based elbow exoskeleton (Delgado & Yihun 2023).")
 
-__all__ = ["exo_app", "run_exo", "subjects_table", "write_session_outputs"]
+__all__ = ["exo_app", "parse_seeds", "run_exo", "subjects_table", "write_session_outputs"]
 
 
 def _fmt(v: Any, spec: str = ".3g") -> str:
@@ -109,7 +111,11 @@ def _print_session(rep: ExoSessionReport, console: Console) -> None:
         )
     console.print(table)
     if "biceps" in rep.effort:
-        console.print(f"biceps effort, session mean: {rep.effort['biceps'].mean_percent:.0f} %")
+        b = rep.effort["biceps"]
+        console.print(
+            f"biceps effort (% of the session's AMC): training mean {b.training_mean_percent:.0f}"
+            f" % (the figure's red line), attempts mean {b.attempts_mean_percent:.0f} %"
+        )
 
 
 def _in_range(option: str, value: float, lo: float, hi: float, unit: str) -> None:
@@ -162,9 +168,20 @@ def run_exo(
     previous = signal.signal(signal.SIGINT, on_interrupt)
     try:
         for k in range(sessions):
-            rep = run_exo_session(
-                db, patient, cfg, seed=seed + done + k, stop_requested=lambda t: pressed["stop"]
-            )
+            with _progress() as bar:
+                task = bar.add_task(f"session {k + 1}/{sessions}", total=None)
+
+                def tell(done: int, total: int, what: str, task: Any = task, bar: Any = bar):
+                    bar.update(task, completed=done, total=total, description=what)
+
+                rep = run_exo_session(
+                    db,
+                    patient,
+                    cfg,
+                    seed=seed + done + k,
+                    stop_requested=lambda t: pressed["stop"],
+                    on_progress=tell,
+                )
             if rep.stopped:
                 console.print(
                     f"session {rep.session_id} stopped by the operator (through the safety "
@@ -188,68 +205,154 @@ def _report(rep: ExoSessionReport, sessions: int, out: Path | None, console: Con
     console.print(f"figures and table: {folder} ({len(files)} files)")
 
 
-def subjects_table(seed: int = 0, trials: int = 10) -> list[dict[str, Any]]:
-    """Each virtual subject's session on default settings: take-overs, the attempts the
-    exoskeleton finished, the model accuracy, beside the paper's values."""
+def _progress() -> Progress:
+    """A progress bar on stderr (stdout stays clean for --json and --markdown); transient."""
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=Console(stderr=True),
+        transient=True,
+    )
+
+
+def parse_seeds(text: str) -> list[int]:
+    """Seeds from "0-4", "0,2,5" or "3" (whole numbers >= 0)."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            lo, _, hi = part.strip().partition("-")
+            first, last = int(lo), int(hi) if hi else int(lo)
+            if first < 0 or last < first:
+                raise ValueError
+            seeds.extend(range(first, last + 1))
+    except ValueError:
+        raise ParameterError(
+            f"--seeds must be like 0-4 or 0,2,5 (whole numbers >= 0), got {text!r}"
+        ) from None
+    return seeds
+
+
+def subjects_table(
+    seed: int | list[int] = 0, trials: int = 10, progress: bool = False
+) -> list[dict[str, Any]]:
+    """Each virtual subject's sessions on default settings (one per seed): take-overs, the
+    attempts the exoskeleton finished, the model accuracy and the biceps effort (training and
+    attempts, % of the session's AMC), beside the paper's values."""
+    seeds = [seed] if isinstance(seed, int) else list(seed)
+    names = subject_names()
+    per: dict[str, list[ExoSessionReport]] = {n: [] for n in names}
+    with contextlib.ExitStack() as stack:
+        tmp = stack.enter_context(tempfile.TemporaryDirectory())
+        db = stack.enter_context(Store(Path(tmp) / "subjects.db"))
+        bar = stack.enter_context(_progress()) if progress else None
+        task = bar.add_task("subjects", total=len(names) * len(seeds)) if bar else None
+        for sd in seeds:
+            for name in names:
+                if bar is not None:
+                    bar.update(task, description=f"{name}, seed {sd}")
+                code = db.new_patient(preset=name)
+                cfg = ExoSessionConfig(trials=trials, record_ticks=False)
+                per[name].append(run_exo_session(db, code, cfg, seed=sd))
+                if bar is not None:
+                    bar.advance(task)
     rows = []
-    with tempfile.TemporaryDirectory() as tmp, Store(Path(tmp) / "subjects.db") as db:
-        for name in subject_names():
-            sub = get_subject(name)
-            code = db.new_patient(preset=name)
-            cfg = ExoSessionConfig(trials=trials, record_ticks=False)
-            rep = run_exo_session(db, code, cfg, seed=seed)
-            assisted = [t["attempt"] for t in rep.trials if t["completed_by"] == "exoskeleton"]
-            rows.append(
-                {
-                    "subject": name,
-                    "takeovers": len(assisted),
-                    "assisted_attempts": assisted,
-                    "paper_takeovers": sub.paper_takeovers,
-                    "accuracy_pct": round(rep.accuracy_pct, 1),
-                    "paper_accuracy_pct": sub.paper_accuracy_pct,
-                    "biceps_effort_mean_pct": round(rep.effort["biceps"].mean_percent, 1),
-                }
-            )
+    for name in names:
+        sub, reps = get_subject(name), per[name]
+        assisted = [
+            [t["attempt"] for t in r.trials if t["completed_by"] == "exoskeleton"] for r in reps
+        ]
+        acc = np.array([r.accuracy_pct for r in reps])
+        b_tr = np.array([r.effort["biceps"].training_mean_percent for r in reps])
+        b_at = np.array([r.effort["biceps"].attempts_mean_percent for r in reps])
+        rows.append(
+            {
+                "subject": name,
+                "seeds": seeds,
+                "takeovers": float(np.mean([len(a) for a in assisted])),
+                "takeovers_per_seed": [len(a) for a in assisted],
+                "assisted_attempts": assisted[0] if len(seeds) == 1 else assisted,
+                "paper_takeovers": sub.paper_takeovers,
+                "accuracy_pct": round(float(np.mean(acc)), 2),
+                "accuracy_sd_pct": round(float(np.std(acc, ddof=1)), 2) if acc.size > 1 else None,
+                "accuracy_per_seed_pct": [round(float(a), 2) for a in acc],
+                "paper_accuracy_pct": sub.paper_accuracy_pct,
+                "biceps_training_effort_pct": round(float(np.mean(b_tr)), 1),
+                "paper_training_effort_pct": sub.paper_training_effort_pct,
+                "biceps_attempts_effort_pct": round(float(np.mean(b_at)), 1),
+                "biceps_effort_mean_pct": round(
+                    float(np.mean([r.effort["biceps"].mean_percent for r in reps])), 1
+                ),
+            }
+        )
     return rows
 
 
 @exo_app.command("subjects")
 def subjects(
     seed: int = seed_option("Random seed of the sessions."),
+    seeds: str | None = typer.Option(
+        None, help="Several seeds, e.g. 0-4 or 0,2,5: means over them (overrides --seed)."
+    ),
     trials: int = typer.Option(10, min=1, help="Attempted repetitions per subject."),
     as_json: bool = typer.Option(False, "--json", help="One JSON array for scripts."),
     markdown: bool = typer.Option(False, "--markdown", help="A Markdown table (for the docs)."),
 ) -> None:
-    """The five virtual subjects (delgado-s1 ... s5) against the paper's reported behaviour."""
+    """The five virtual subjects (delgado-s1 ... s5) against the paper's reported behaviour
+    (take-overs, Table 1's accuracy, sect. 5.4's training effort). Progress goes to stderr."""
     if trials < 1:
         raise ParameterError("trials must be >= 1")
-    rows = subjects_table(seed, trials)
+    chosen = parse_seeds(seeds) if seeds is not None else [seed]
+    rows = subjects_table(chosen, trials, progress=True)
     if as_json:
         typer.echo(json.dumps(rows))
         return
+    many = len(chosen) > 1
     header = (
-        "subject", "take-overs", "assisted attempts", "paper", "accuracy (%)",
-        "paper accuracy (%)", "biceps effort mean (%)",
+        "subject", "take-overs" + (" (mean; per seed)" if many else ""),
+        "assisted attempts" + (f" (seed {chosen[0]})" if many else ""), "paper take-overs",
+        "accuracy (%)" + (" mean ± sd" if many else ""), "paper accuracy (%, Table 1)",
+        "biceps effort, training (% AMC)", "paper training effort (%)",
+        "biceps effort, attempts (% AMC)",
     )  # fmt: skip
-    cells = [
-        (
-            r["subject"],
-            f"{r['takeovers']}/{trials}",
-            ", ".join(map(str, r["assisted_attempts"])) or "none",
-            r["paper_takeovers"],
-            f"{r['accuracy_pct']:.1f}",
-            f"{r['paper_accuracy_pct']:.2f}",
-            f"{r['biceps_effort_mean_pct']:.0f}",
+    cells = []
+    for r in rows:
+        first = r["assisted_attempts"][0] if many else r["assisted_attempts"]
+        per = ", ".join(map(str, r["takeovers_per_seed"]))
+        paper_eff = r["paper_training_effort_pct"]
+        cells.append(
+            (
+                r["subject"],
+                f"{r['takeovers']:.1f}/{trials}; {per}"
+                if many
+                else f"{r['takeovers']:.0f}/{trials}",
+                ", ".join(map(str, first)) or "none",
+                r["paper_takeovers"],
+                f"{r['accuracy_pct']:.1f} ± {r['accuracy_sd_pct']:.1f}"
+                if many
+                else f"{r['accuracy_pct']:.1f}",
+                f"{r['paper_accuracy_pct']:.2f}",
+                f"{r['biceps_training_effort_pct']:.0f}",
+                "not in the text" if paper_eff is None else f"≈{paper_eff:.0f}",
+                f"{r['biceps_attempts_effort_pct']:.0f}",
+            )
         )
-        for r in rows
-    ]
+    mean_acc = float(np.mean([r["accuracy_pct"] for r in rows]))
+    footer = (
+        f"mean accuracy over the subjects: {mean_acc:.2f} % (paper: 91.225 %); seeds "
+        f"{', '.join(map(str, chosen))}"
+    )
     if markdown:
         typer.echo("| " + " | ".join(header) + " |")
         typer.echo("|" + "---|" * len(header))
         for c in cells:
             typer.echo("| " + " | ".join(c) + " |")
+        typer.echo(f"\n{footer}")
         return
-    table = Table(*header, title=f"virtual subjects, seed {seed}")
+    table = Table(*header, title=f"virtual subjects, seeds {', '.join(map(str, chosen))}")
     for c in cells:
         table.add_row(*c)
-    Console().print(table)
+    console = Console()
+    console.print(table)
+    console.print(footer)

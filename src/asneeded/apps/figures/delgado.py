@@ -3,7 +3,8 @@
 - :func:`plot_model`: the trained FSR/angle model with its boundary curves and regions (Fig. 12).
 - :func:`plot_attempts`: elbow angle and FSR over the attempted trials, take-overs marked
   (Figs. 15-19).
-- :func:`plot_effort`: sEMG effort per trial with the session mean (Figs. 20-24).
+- :func:`plot_effort`: sEMG effort per trial, training and attempts, with the training mean
+  (Figs. 20-24).
 - :func:`write_trial_table`: the per-trial numbers behind the figures, as CSV.
 """
 
@@ -187,28 +188,34 @@ def plot_attempts(
 
 
 def plot_effort(effort: Effort, path: str | Path, title: str | None = None) -> Path:
-    """Effort per trial (% of AMC) as bars, with a red line at the session mean (Figs. 20-24)."""
+    """Effort per trial (% of AMC) as bars, training and attempts, with a red line at the mean
+    of the training trials (Figs. 20-24; without training trials, at the mean of all)."""
     if not isinstance(effort, Effort):
         raise ParameterError(f"effort must be an Effort, got {type(effort).__name__}")
     percent = np.asarray(effort.percent, dtype=np.float64)
+    n_tr = effort.n_training
     trials = np.arange(1, percent.size + 1)
     fig, ax = plt.subplots(figsize=(max(5.0, 0.4 * percent.size + 3.0), 4.2))
-    ax.bar(trials, percent, color="tab:blue", width=0.7, label=f"{effort.muscle} RMS per trial")
-    ax.axhline(
-        effort.mean_percent,
-        color="red",
-        lw=1.8,
-        label=f"session mean {effort.mean_percent:.0f} %",
-    )
-    ax.set_xticks(trials)
+    if n_tr:
+        ax.bar(trials[:n_tr], percent[:n_tr], color="0.65", width=0.7,
+               label=f"training (passive), {n_tr} trials")  # fmt: skip
+    ax.bar(trials[n_tr:], percent[n_tr:], color="tab:blue", width=0.7,
+           label=f"attempts, {percent.size - n_tr} trials")  # fmt: skip
+    line = effort.line_percent
+    which = "training mean" if n_tr else "session mean"
+    ax.axhline(line, color="red", lw=1.8, label=f"{which} {line:.0f} %")
+    step = 1 if percent.size <= 20 else 2
+    ax.set_xticks(trials[::step])
     ax.set_xlim(0.3, percent.size + 0.7)
-    ax.set_ylim(0.0, 1.25 * max(100.0, float(np.max(percent))))  # room for the legend
-    ax.set_xlabel("trial")
-    ax.set_ylabel("effort (% of AMC)")
+    top = max(100.0, float(np.max(percent)))
+    ax.set_ylim(0.0, 1.05 * top)
+    ax.set_xlabel("trial (session order)")
+    ax.set_ylabel(f"effort (% of AMC, max over {effort.amc_over})")
     if title is None:
         title = f"{effort.muscle}: sEMG RMS per trial (AMC = {effort.amc_v:.3g} V)"
     ax.set_title(title, fontsize=11)
-    ax.legend(fontsize=8, loc="upper center", ncol=2)
+    # the legend below the axes: it covers no bar
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=3, frameon=False)
     fig.tight_layout()
     return save_figure(fig, path)
 
