@@ -679,20 +679,17 @@ def exo_attempts(detail: Any) -> dict[str, Any]:
         (e.detail.get("accuracy_pct") for e in detail.events if e.kind == "model" and e.detail),
         None,
     )
-    attempts = [t.summary for t in detail.trials if t.kind == "attempt"]
+    from asneeded.session.exo_session import stored_effort
+
+    attempts = [dict(t.summary) for t in detail.trials if t.kind == "attempt"]
     protocol = detail.manifest.get("protocol") or {}
     amc_kind = protocol.get("effort_amc", "trial-rms")
-    fields = {"trial-rms": "rms_mv", "envelope": "envelope_max_mv", "raw": "max_abs_mv"}
+    # the AMC over the session's trials, the passive training included (sect. 5.4)
+    effort = stored_effort([(t.kind, t.summary) for t in detail.trials], protocol)
     rows = []
-    for muscle in ("biceps", "triceps"):
-        if amc_kind == "mvc":  # measured apart, kept in the manifest
-            amc = protocol.get("effort_mvc_rms_v")
-        else:
-            values = [a.get(f"{muscle}_{fields[amc_kind]}") for a in attempts]
-            amc = max((v for v in values if v is not None), default=None)
-        for a in attempts:
-            rms = a.get(f"{muscle}_rms_mv")
-            a[f"{muscle}_effort_pct"] = 100.0 * rms / amc if rms is not None and amc else None
+    for muscle, eff in effort.items():
+        for a, pct in zip(attempts, eff.percent[eff.n_training :].tolist(), strict=False):
+            a[f"{muscle}_effort_pct"] = pct
     for a in attempts:
         rows.append(
             {
@@ -714,7 +711,13 @@ def exo_attempts(detail: Any) -> dict[str, Any]:
         "attempts": rows,
         "takeovers": sum(1 for r in rows if r["completed_by"] == "exoskeleton"),
         "biceps_effort_mean_pct": sum(pct) / len(pct) if pct else None,
+        "biceps_training_effort_pct": (  # None for a session stored without training sEMG
+            effort["biceps"].training_mean_percent
+            if "biceps" in effort and effort["biceps"].n_training
+            else None
+        ),
         "effort_amc": amc_kind,
+        "effort_amc_over": effort["biceps"].amc_over if "biceps" in effort else None,
     }
 
 
