@@ -583,6 +583,16 @@ def test_the_host_sends_heartbeats_when_silent(open_device):
 
 
 def test_round_trip_latency_at_1_khz(open_device):
+    """A command's round trip (sent -> the first sample that reports it applied), bounded with
+    room for a loaded 2-core CI machine: the median under ten sample periods (the board applies
+    a command on its next sample, 1 ms; about 0.9 ms measured, so ten periods means a reader
+    ten samples behind, which is the defect to catch), and the 99th percentile under the
+    supervisor's watchdog (50 ms): a link whose commands take longer than the watchdog's
+    window to show cannot run a session. The figures against a baseline measured in the same
+    run are the benchmark's (``benchmarks/bench_realtime.py``)."""
+    from asneeded.session.therapy import TherapyConfig
+
+    watchdog_ms = TherapyConfig().watchdog_timeout_s * 1e3
     dev, _ = open_device(stream_hz=1000.0)
     for k in range(400):
         if dev.wait_sample(0.1) is None:
@@ -594,6 +604,8 @@ def test_round_trip_latency_at_1_khz(open_device):
     for key in ("latency_ms_p50", "latency_ms_p99", "latency_ms_max"):
         assert math.isfinite(stats[key]) and stats[key] > 0, key
     assert stats["latency_ms_p50"] <= stats["latency_ms_p99"] <= stats["latency_ms_max"]
+    assert stats["latency_ms_p50"] < 10 * 1.0, stats  # ten periods of the 1 kHz stream
+    assert stats["latency_ms_p99"] < watchdog_ms, stats
     assert 0.2 < stats["sample_interval_ms_p50"] < 3.0
     assert stats["frames_sent"] >= 400 and stats["frames_received"] >= 400
     assert stats["lost_frames"] == stats["duplicate_frames"] == stats["malformed_frames"] == 0
