@@ -131,6 +131,7 @@ def test_recovery_property(f_h, g_over_k, k, x_d, seed):
     g_h = g_over_k * k
     _, force, heights = make_record(seed, f_h=f_h, g_h=g_h, k=k, x_d=x_d)
     assert_recovers(identify_learner(force, heights), f_h, g_h, k, x_d)
+    assert_recovers(identify_learner(force, heights, method="iv"), f_h, g_h, k, x_d)
 
 
 # --- measurement noise ------------------------------------------------------------------------
@@ -597,3 +598,17 @@ def test_iv_too_few_rows_and_collinear_instruments():
     flat = np.r_[np.zeros(100), np.full(100, 44.0)]
     with pytest.raises(IdentificationError, match="catch trials"):
         identify_learner(flat, 8 + flat / 10, method="iv")
+
+
+@pytest.mark.parametrize("sd", [0.0, 1e-12, 1e-10, 1e-8, 1e-6])
+def test_iv_is_well_conditioned_from_noise_free_to_tiny_noise(sd):
+    # LIML's k is 0/0 for data that fit eq. 2 exactly: the estimate must still be exact, and
+    # shrink smoothly with the noise (measured: relative error ~ 2 sd here), not blow up.
+    rng = np.random.default_rng(42)
+    for seed in range(8):
+        k = rng.uniform(1, 50)
+        p = {"f_h": rng.uniform(0.5, 1), "g_h": rng.uniform(0.05, 0.6) * k, "k": k, "x_d": 3.0}
+        _, force, heights = make_record(seed, sd, **p)
+        fit = identify_learner(force, heights, method="iv")
+        for name in ("f_h", "g_h", "k"):
+            assert getattr(fit, name) == pytest.approx(p[name], rel=100 * sd + 1e-9), name

@@ -87,6 +87,10 @@ DEFAULT_LAGS = 5
 # |1 - a0| below this means a0 == 1, where x_d = c0 / (1 - a0) is undefined (a0 is unitless).
 _A0_ONE_TOL = 1e-9
 
+# OLS residual sum of squares below this fraction of the total (noise below ~1e-8 of the
+# heights' spread): the data are noise-free to rounding, and LIML's k is 0/0 (see _liml_root).
+_EXACT_FIT = 1e-16
+
 # How many offending rows an error message lists before summarising the rest.
 _MAX_LISTED = 10
 
@@ -292,6 +296,25 @@ def _ma1_autocovariance(
     return (1.0 + a0**2) * s_eps2 + s_eta2, -a0 * s_eps2
 
 
+def _liml_root(s_1: NDArray[np.float64], s_z: NDArray[np.float64]) -> float:
+    """Smallest root k of det(S_1 - k S_Z) = 0 for 2 x 2 moment matrices (LIML's k, >= 1).
+
+    The quadratic a k^2 + b k + c (a = det S_Z, c = det S_1) is solved in the form that stays
+    accurate when S_Z is nearly singular (then the other root runs off to infinity): k = 2c /
+    (-b + sqrt(b^2 - 4ac)). Rounding can put it a hair below 1; it is clipped to 1 (S_1 >= S_Z).
+    When both matrices are singular to rounding in the same direction (data that fit eq. 2 to
+    within ~1e-8 of their spread), k is 0/0; 1 (2SLS) is returned, which is then as exact.
+    """
+    a = float(np.linalg.det(s_z))
+    c = float(np.linalg.det(s_1))
+    b = -float(s_1[0, 0] * s_z[1, 1] + s_1[1, 1] * s_z[0, 0] - 2.0 * s_1[0, 1] * s_z[0, 1])
+    disc = max(b * b - 4.0 * a * c, 0.0)
+    denom = -b + np.sqrt(disc)
+    if not denom > 0.0:
+        return 1.0
+    return max(2.0 * c / denom, 1.0)
+
+
 def _params_jacobian(a0: float, b1: float, b0: float, c0: float) -> NDArray[np.float64]:
     """d(f_H, g_H, K, x_d) / d(a0, b1, b0, c0) of the inversion of eq. 4."""
     return np.array(
@@ -428,19 +451,18 @@ def identify_learner(
             first_stage_f = ((rss_exog - rss_inst) / lags) / (rss_inst / (n_pairs - n_inst))
         else:
             first_stage_f = float("inf")
-        # LIML: k is the smallest root of det(W' M_1 W - k W' M_Z W) = 0, W = [y_{i+1}, y_i].
-        w = np.column_stack([x_next / norms[0], scaled[:, 0]])
-        w_z = _residualize(instruments, w)
-        w_1 = _residualize(exog, w)
-        s_z, s_1 = w_z.T @ w_z, w_1.T @ w_1
-        try:
-            roots = np.linalg.eigvals(np.linalg.solve(s_z, s_1))
-        except np.linalg.LinAlgError as exc:
-            raise IdentificationError(
-                "the instruments predict the step heights exactly (no residual variation), so "
-                "the IV fit is undefined; with noise-free data use method 'ols'."
-            ) from exc
-        k_class = float(np.min(np.real(roots)))
+        if rss_ols <= _EXACT_FIT * tss:
+            # Noise-free data: the structural direction of W = [y_{i+1}, y_i] lies in the span
+            # of the exogenous regressors, so LIML's root for it is 0/0 (rounding noise). Any k
+            # recovers the exact coefficients; k = 1 (2SLS) is well conditioned.
+            k_class = 1.0
+        else:
+            # LIML: k is the smallest root of det(W' M_1 W - k W' M_Z W) = 0.
+            w = np.column_stack([x_next / norms[0], scaled[:, 0]])
+            w_z = _residualize(instruments, w)
+            w_1 = _residualize(exog, w)
+            s_z, s_1 = w_z.T @ w_z, w_1.T @ w_1
+            k_class = _liml_root(s_1, s_z)
         proj = scaled - k_class * _residualize(instruments, scaled)
     # k-class estimator (OLS: k = 0; LIML: k from above): b = [X'(I - k M_Z) X]^-1 X'(I - k M_Z) y
     bread = proj.T @ scaled
