@@ -15,6 +15,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+from matplotlib.patches import Patch
 from numpy.typing import ArrayLike, NDArray
 
 from asneeded._validation import ParameterError
@@ -74,7 +75,7 @@ def plot_model(
     y_lo = float(np.min(values)) - 0.12 * span
     y_hi = float(np.max(values)) + 0.12 * span
 
-    fig, ax = plt.subplots(figsize=(8, 5.5))
+    fig, ax = plt.subplots(figsize=(10, 5.5))
     ax.fill_between(grid, y_lo, lower, color=_REGION_COLORS[1], alpha=0.10, lw=0)
     ax.fill_between(grid, lower, upper, color=_REGION_COLORS[2], alpha=0.12, lw=0)
     ax.fill_between(grid, upper, y_hi, color=_REGION_COLORS[3], alpha=0.10, lw=0)
@@ -101,24 +102,14 @@ def plot_model(
         label="upper boundary curve",
     )
 
-    mid = grid.size // 2
-    x_text = float(grid[mid])
-    labels = {
-        1: ("region 1: flexion", 0.5 * (y_lo + lower[mid])),
-        2: ("region 2: resting", 0.5 * (lower[mid] + upper[mid])),
-        3: ("region 3: extension", 0.5 * (upper[mid] + y_hi)),
-    }
-    for region, (text, y) in labels.items():
-        ax.annotate(
-            text,
-            (x_text, float(y)),
-            ha="center",
-            va="center",
-            fontsize=9,
-            fontweight="bold",
-            color=_REGION_COLORS[region] if region != 2 else "0.3",
-            bbox={"boxstyle": "round", "fc": "white", "ec": "none", "alpha": 0.7},
-        )
+    # the regions are named in the legend (a patch of each fill), outside the axes: a label
+    # inside would sit on the training points or on a boundary for some subject
+    handles, _ = ax.get_legend_handles_labels()
+    handles += [
+        Patch(fc=_REGION_COLORS[3], alpha=0.25, label="region 3: extension (above)"),
+        Patch(fc=_REGION_COLORS[2], alpha=0.3, label="region 2: resting (between)"),
+        Patch(fc=_REGION_COLORS[1], alpha=0.25, label="region 1: flexion (below)"),
+    ]
     ax.set_xlim(
         min(float(grid[0]), float(np.min(theta))), max(float(grid[-1]), float(np.max(theta)))
     )
@@ -126,7 +117,7 @@ def plot_model(
     ax.set_xlabel("elbow angle θ (deg)")
     ax.set_ylabel("weighted norm z = sqrt(θ² + (w·FSR)²)")
     ax.set_title(title, fontsize=11)
-    ax.legend(fontsize=8, loc="upper left")
+    ax.legend(handles=handles, fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     return save_figure(fig, path)
 
@@ -160,7 +151,7 @@ def plot_attempts(
             f"[{t[0]:g}, {t[-1]:g}] s"
         )
 
-    fig, (ax_a, ax_f) = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True)
+    fig, (ax_a, ax_f) = plt.subplots(2, 1, figsize=(12, 5.5), sharex=True)
     ax_a.plot(t, theta, color="tab:blue", lw=1.2, label="elbow angle")
     n_take = takeover.size
     ax_a.plot(
@@ -181,8 +172,9 @@ def plot_attempts(
     ax_f.set_ylabel("FSR (V)")
     ax_f.set_xlabel("time (s)")
     ax_a.set_title(title, fontsize=11)
-    ax_a.legend(fontsize=8, loc="upper right")
-    ax_f.legend(fontsize=8, loc="upper right")
+    # legends right of the axes: inside they covered the last attempts' take-over markers
+    for ax in (ax_a, ax_f):
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     return save_figure(fig, path)
 
