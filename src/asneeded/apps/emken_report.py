@@ -12,7 +12,7 @@ import pandas as pd
 from asneeded.apps.figures.emken import plot_experiment, plot_fig6, plot_scenario
 from asneeded.study.emken_experiment import ExperimentResult
 from asneeded.study.emken_scenarios import ScenarioResult
-from asneeded.study.trial_simulation import CSV_COLUMNS, ROBOT_ON
+from asneeded.study.trial_simulation import CSV_COLUMNS, ROBOT_CATCH, ROBOT_ON
 
 __all__ = ["write_experiment", "write_scenario"]
 
@@ -92,6 +92,7 @@ def write_experiment(result: ExperimentResult, out_dir: str | Path) -> list[Path
             "designed from the identified model)\n"
             f"direct effect, step 151 vs 51 and 401: t = {result.ttest['t']:.2f}, "
             f"df = {result.ttest['df']}, p = {result.ttest['p']:.2g} (paper: p < 0.03)",
+            catch=result.second_schedule == ROBOT_CATCH,
         )
     )
     files.append(plot_fig6(result, out / "fig6_prediction.png"))

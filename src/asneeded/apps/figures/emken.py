@@ -109,13 +109,29 @@ def plot_experiment(
     robot_on: np.ndarray,
     path: str | Path,
     title: str,
+    catch: np.ndarray | None = None,
 ) -> Path:
-    """Step height error per step of the validation experiment (paper Fig. 5)."""
+    """Step height error (cm) per step of the validation experiment (paper Fig. 5).
+
+    ``catch`` marks the catch trials of the assisted block (field and robot off for a step).
+    """
     fig, ax = plt.subplots(figsize=(9, 4.2))
+    catch = np.zeros(step.shape, dtype=bool) if catch is None else np.asarray(catch, dtype=bool)
     assisted = field_on & robot_on
     plain = field_on & ~robot_on
+    null = ~field_on & ~catch
     ax.plot(step, error, color="0.6", lw=0.7, zorder=1)
-    ax.scatter(step[~field_on], error[~field_on], s=6, color="0.3", label="null field", zorder=2)
+    ax.scatter(step[null], error[null], s=6, color="0.3", label="null field", zorder=2)
+    if catch.any():
+        ax.scatter(
+            step[catch],
+            error[catch],
+            s=22,
+            marker="v",
+            color="tab:purple",
+            label="catch trial (field and robot off)",
+            zorder=3,
+        )
     ax.scatter(
         step[plain], error[plain], s=8, color="tab:red", label="field, no assistance", zorder=3
     )
@@ -136,7 +152,7 @@ def plot_experiment(
         fontsize=8,
         loc="lower center",
         bbox_to_anchor=(0.5, 1.0),
-        ncol=3,
+        ncol=4,
         frameon=False,
         borderaxespad=0.2,
     )
