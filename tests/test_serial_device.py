@@ -588,8 +588,11 @@ def test_round_trip_latency_at_1_khz(open_device):
     a command on its next sample, 1 ms; about 0.9 ms measured, so ten periods means a reader
     ten samples behind, which is the defect to catch), and the 99th percentile under the
     supervisor's watchdog (50 ms): a link whose commands take longer than the watchdog's
-    window to show cannot run a session. The figures against a baseline measured in the same
-    run are the benchmark's (``benchmarks/bench_realtime.py``)."""
+    window to show cannot run a session. The 20-80 ms stalls a loaded 2-core VM gives any
+    thread (docs/design.md) delay the one command in flight (the loop sends one per sample): the
+    99th percentile of ~350 round trips is the 4th largest, so three such stalls still pass.
+    The figures against a baseline measured in the same run are the benchmark's
+    (``benchmarks/bench_realtime.py``)."""
     from asneeded.session.therapy import TherapyConfig
 
     watchdog_ms = TherapyConfig().watchdog_timeout_s * 1e3
