@@ -73,6 +73,8 @@ COLUMN_LABELS: dict[str, str] = {
     "time_flexion_s": "time in flexion (s)", "time_rest_s": "time at rest (s)",
     "time_extension_s": "time in extension (s)", "biceps_effort_pct": "biceps effort (%)",
     "triceps_effort_pct": "triceps effort (%)", "model_accuracy_pct": "model accuracy (%)",
+    "takeovers": "take-overs", "biceps_training_effort_pct": "biceps effort, training (%)",
+    "biceps_effort_mean_pct": "biceps effort, attempts (%)",
     # the Emken experiment's effects (cm of step height, N of robot force)
     "direct_effect_no_assist_step51_cm": "direct effect, no assistance, step 51 (cm)",
     "direct_effect_no_assist_step401_cm": "direct effect, no assistance, step 401 (cm)",
@@ -434,6 +436,10 @@ def session_report(store: Store, session_id: int, out: Path) -> Path:
         }
         for dof, d in s["dofs"].items()
     ]
+    if "attempts" in s:  # an elbow-exoskeleton session: its own columns, not the MAHI ones
+        from asneeded.apps.cli.exo import exo_report_row
+
+        rows = [exo_report_row(s)]
     per_dof = pd.DataFrame(rows)
     per_dof.to_csv(out / "session.csv", index=False)
     detail = store.get_session(session_id)

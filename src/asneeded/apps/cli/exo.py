@@ -35,7 +35,14 @@ from asneeded.store import Store
 
 exo_app = typer.Typer(help="The task-based elbow exoskeleton (Delgado & Yihun 2023).")
 
-__all__ = ["exo_app", "parse_seeds", "run_exo", "subjects_table", "write_session_outputs"]
+__all__ = [
+    "exo_app",
+    "exo_report_row",
+    "parse_seeds",
+    "run_exo",
+    "subjects_table",
+    "write_session_outputs",
+]
 
 
 def _fmt(v: Any, spec: str = ".3g") -> str:
@@ -88,6 +95,20 @@ def write_session_outputs(rep: ExoSessionReport, out: Path) -> list[Path]:
     if rep.trials:
         written.append(fig.write_trial_table(rep.trials, out / "trials.csv"))
     return written
+
+
+def exo_report_row(summary: dict[str, Any]) -> dict[str, Any]:
+    """An elbow-exoskeleton session's row of the session report (``session_summary``'s
+    dictionary): trials, take-overs, model accuracy and biceps effort, not the MAHI columns."""
+    attempts = summary.get("attempts") or []
+    return {
+        "dof": "elbow",
+        "trials": len(attempts),
+        "takeovers": summary.get("takeovers"),
+        "model_accuracy_pct": summary.get("model_accuracy_pct"),
+        "biceps_training_effort_pct": summary.get("biceps_training_effort_pct"),
+        "biceps_effort_mean_pct": summary.get("biceps_effort_mean_pct"),
+    }
 
 
 def _print_session(rep: ExoSessionReport, console: Console) -> None:
