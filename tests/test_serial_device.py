@@ -607,6 +607,11 @@ def test_round_trip_latency_at_1_khz(open_device):
     for key in ("latency_ms_p50", "latency_ms_p99", "latency_ms_max"):
         assert math.isfinite(stats[key]) and stats[key] > 0, key
     assert stats["latency_ms_p50"] <= stats["latency_ms_p99"] <= stats["latency_ms_max"]
+    print(
+        f"round trip at 1 kHz: p50 {stats['latency_ms_p50']:.2f} ms, p99 "
+        f"{stats['latency_ms_p99']:.2f} ms, max {stats['latency_ms_max']:.2f} ms "
+        f"({stats['latency_n']} commands)"
+    )
     assert stats["latency_ms_p50"] < 10 * 1.0, stats  # ten periods of the 1 kHz stream
     assert stats["latency_ms_p99"] < watchdog_ms, stats
     assert 0.2 < stats["sample_interval_ms_p50"] < 3.0
