@@ -242,19 +242,60 @@ def test_operator_stop_goes_through_the_supervisor_and_keeps_finished_trials(tmp
         assert any(e.kind == "operator" for e in detail.events)
 
 
-def test_subjects_reproduce_the_reported_takeover_patterns():
+@pytest.fixture(scope="module")
+def subjects_seed0():
+    """The five subjects' sessions with seed 0 (``asneeded exo subjects``; about 45 s)."""
     from asneeded.apps.cli.exo import subjects_table
 
-    rows = {r["subject"]: r for r in subjects_table(seed=0)}
-    assert rows["delgado-s4"]["takeovers"] == 10  # DMD: assisted in all ten
-    assert rows["delgado-s2"]["takeovers"] >= 6  # limited range: most attempts
-    for name in ("delgado-s3", "delgado-s5"):  # struggle at first, then alone
+    return {r["subject"]: r for r in subjects_table(seed=0)}
+
+
+#: How far one seed's model accuracy may lie from Table 1, percentage points. Over seeds 0-4 the
+#: subjects' means lie within 1 point of Table 1 and one seed's accuracy scatters with a standard
+#: deviation of 0.1-1.1 points (s2 the widest; docs/delgado.md): 3 points is the issue's band for
+#: the mean, and holds a single seed at more than 2 standard deviations of the widest subject.
+ACCURACY_BAND_PP = 3.0
+
+
+def test_subjects_models_reproduce_table_1(subjects_seed0):
+    """Each subject's model accuracy (eq. 7) near the paper's Table 1; the mean near 91.2 %; and
+    five different models (four were bit-identical: 95.8028 % each)."""
+    rows = subjects_seed0
+    for name, r in rows.items():
+        paper = get_subject(name).paper_accuracy_pct
+        assert r["accuracy_pct"] == pytest.approx(paper, abs=ACCURACY_BAND_PP), name
+    mean = np.mean([r["accuracy_pct"] for r in rows.values()])
+    assert mean == pytest.approx(91.225, abs=2.0)
+    assert (
+        rows["delgado-s2"]["accuracy_pct"]
+        < min(r["accuracy_pct"] for n, r in rows.items() if n != "delgado-s2") - 10
+    )  # subject 2's poor fit
+    uppers = {tuple(np.round(r["model_upper"], 9)) for r in rows.values()}
+    assert len(uppers) == 5
+    assert len({round(r["accuracy_pct"], 4) for r in rows.values()}) == 5
+
+
+def test_subjects_reproduce_the_reported_takeover_patterns(subjects_seed0):
+    """sect. 5.3: s4 assisted in all ten; s2 in most (8 of 10); s1 completes the early attempts
+    and is assisted in later ones; s3 and s5 only in the first one or two."""
+    rows = subjects_seed0
+    assert rows["delgado-s4"]["takeovers"] == 10
+    assert rows["delgado-s2"]["takeovers"] >= 7
+    for name in ("delgado-s3", "delgado-s5"):
         assisted = rows[name]["assisted_attempts"]
-        assert 1 <= len(assisted) <= 2 and max(assisted) <= 2
-    s1 = rows["delgado-s1"]["assisted_attempts"]  # completes early, struggles later
-    assert s1 and min(s1) >= 4 and len(s1) >= 3
-    for r in rows.values():
-        assert 75.0 <= r["accuracy_pct"] <= 99.0  # the paper: 78-97 %
+        assert 1 <= len(assisted) <= 2 and max(assisted) <= 2, name
+    s1 = rows["delgado-s1"]["assisted_attempts"]
+    assert len(s1) >= 3 and min(s1) >= 3 and s1 == list(range(min(s1), 11))
+
+
+def test_subjects_effort_as_sect_5_4(subjects_seed0):
+    """Subject 1's training trials near the paper's "around 34 %" of the session's AMC (a chosen
+    sEMG gain, by construction: the tolerance is the spread over seeds); every subject's biceps
+    works more in the attempts than in the passive training, s4 included."""
+    rows = subjects_seed0
+    assert rows["delgado-s1"]["biceps_training_effort_pct"] == pytest.approx(34.0, abs=8.0)
+    for name, r in rows.items():
+        assert r["biceps_attempts_effort_pct"] > r["biceps_training_effort_pct"] + 20, name
 
 
 # ---- the command line ---------------------------------------------------------------------------

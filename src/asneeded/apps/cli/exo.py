@@ -299,6 +299,7 @@ def subjects_table(
                 "accuracy_sd_pct": round(float(np.std(acc, ddof=1)), 2) if acc.size > 1 else None,
                 "accuracy_per_seed_pct": [round(float(a), 2) for a in acc],
                 "paper_accuracy_pct": sub.paper_accuracy_pct,
+                "model_upper": [float(c) for c in reps[0].model.upper_] if reps[0].model else None,
                 "biceps_training_effort_pct": round(float(np.mean(b_tr)), 1),
                 "paper_training_effort_pct": sub.paper_training_effort_pct,
                 "biceps_attempts_effort_pct": round(float(np.mean(b_at)), 1),
