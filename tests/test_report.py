@@ -264,7 +264,8 @@ def _slopes(ax) -> dict[str, float]:
     """The regression lines' legend entries: what each fits and its slope per session."""
     found = {}
     for text in ax.get_legend().get_texts():
-        m = re.fullmatch(r"(.+) regression: ([+-][0-9.e+-]+)(?: .+)? per session", text.get_text())
+        pattern = r"(.+) regression: (0|[+-][0-9.e+-]+)(?: .+)? per session"
+        m = re.fullmatch(pattern, text.get_text())
         if m:
             found[m.group(1)] = float(m.group(2))
     return found

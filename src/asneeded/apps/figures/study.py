@@ -27,8 +27,9 @@ def _trend_line(
         slope = 0.0  # flat: rounding noise of the fit is not a trend (no "+6.6e-18")
     xs = np.array([x[ok].min(), x[ok].max()])
     per = f" {unit}" if unit else ""
+    rate = f"{slope:+.3g}" if slope else "0"
     ax.plot(xs, intercept + slope * xs, "--", color=color, lw=1, alpha=0.8,
-            label=f"{what} regression: {slope:+.3g}{per} per session")  # fmt: skip
+            label=f"{what} regression: {rate}{per} per session")  # fmt: skip
     return float(slope)
 
 
