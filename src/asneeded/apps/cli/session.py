@@ -91,11 +91,16 @@ def session_numbers(db: Store, patient: str | None = None) -> dict[int, int]:
     """Each session's number among its patient's sessions (1 for the first), by store id: the
     number the manifest records (a MAHI Exo-II programme's ``session_number``), else the
     session's place among the patient's stored sessions, oldest first."""
+    listed = db.list_sessions(patient)
+    return _numbers(listed, {s.id: db.get_session(s.id).manifest for s in listed})
+
+
+def _numbers(listed: list[Any], manifests: dict[int, dict[str, Any]]) -> dict[int, int]:
     numbers: dict[int, int] = {}
     seen: dict[str, int] = {}
-    for s in db.list_sessions(patient):
+    for s in listed:
         seen[s.patient_code] = seen.get(s.patient_code, 0) + 1
-        recorded = db.get_session(s.id).manifest.get("session_number")
+        recorded = manifests[s.id].get("session_number")
         numbers[s.id] = recorded if isinstance(recorded, int) else seen[s.patient_code]
     return numbers
 
@@ -559,9 +564,11 @@ def _print_faults(db: Store, session_id: int, out: Console) -> None:
 
 def _session_rows(db: Store) -> list[dict[str, Any]]:
     rows = []
-    numbers = session_numbers(db)
-    for s in db.list_sessions():
-        manifest = db.get_session(s.id).manifest
+    listed = db.list_sessions()
+    manifests = {s.id: db.get_session(s.id).manifest for s in listed}
+    numbers = _numbers(listed, manifests)
+    for s in listed:
+        manifest = manifests[s.id]
         rows.append(
             {
                 "id": s.id,
