@@ -69,7 +69,8 @@ def write_session_outputs(rep: ExoSessionReport, out: Path) -> list[Path]:
                 upper,
                 out / "model.png",
                 title=(
-                    f"Session {rep.session_id}: trained model (accuracy {rep.accuracy_pct:.1f} %)"
+                    f"Session id {rep.session_id}: trained model "
+                    f"(accuracy {rep.accuracy_pct:.1f} %)"
                 ),
             )
         )
@@ -83,13 +84,14 @@ def write_session_outputs(rep: ExoSessionReport, out: Path) -> list[Path]:
                 a["takeover_s"],
                 a["starts_s"],
                 out / "attempts.png",
-                title=f"Session {rep.session_id}: attempted trials (o: the exoskeleton took over)",
+                title=f"Session id {rep.session_id}: attempted trials "
+                "(o: the exoskeleton took over)",
             )
         )
     for muscle, eff in rep.effort.items():
         written.append(
             fig.plot_effort(
-                eff, out / f"effort-{muscle}.png", title=f"Session {rep.session_id}: {muscle}"
+                eff, out / f"effort-{muscle}.png", title=f"Session id {rep.session_id}: {muscle}"
             )
         )
     if rep.trials:
