@@ -228,6 +228,46 @@ def test_percent_stays_within_0_and_100_for_every_amc(trials, rate, window_s):
     assert np.all(results["envelope"].percent <= results["trial-rms"].percent * (1 + tol) + tol)
 
 
+@settings(max_examples=100, deadline=None)
+@given(trials=st.lists(_trial, min_size=2, max_size=6), data=st.data())
+def test_amc_over_session_attempts_or_training(trials, data):
+    """sect. 5.4: the AMC is the maximum over the whole session (default); over the attempts or
+    the training only it is an option. Session: every bar within [0, 100] %, the hardest at 100;
+    the training mean is the mean of the first n bars; a narrower choice never has a larger AMC;
+    the stored statistics give the same Effort."""
+    from asneeded.analysis.effort import effort_from_stats
+
+    if not all(np.any(t != 0) for t in trials):
+        return
+    n = data.draw(st.integers(1, len(trials) - 1))
+    eff = {
+        over: session_effort(trials, 100.0, params=EffortParams(amc_over=over), n_training=n)
+        for over in ("session", "attempts", "training")
+    }
+    s = eff["session"]
+    assert np.all(s.percent <= 100.0) and np.max(s.percent) == 100.0
+    assert s.training_mean_percent == pytest.approx(np.mean(s.percent[:n]))
+    assert s.attempts_mean_percent == pytest.approx(np.mean(s.percent[n:]))
+    assert s.line_percent == s.training_mean_percent and s.n_training == n
+    assert eff["attempts"].amc_v <= s.amc_v and eff["training"].amc_v <= s.amc_v
+    assert max(eff["attempts"].amc_v, eff["training"].amc_v) == s.amc_v
+    assert np.all(eff["attempts"].percent[n:] <= 100.0)
+    again = effort_from_stats(s.rms_v, s.rms_v, n_training=n)
+    assert again.percent == pytest.approx(s.percent)
+
+
+def test_amc_over_is_validated_and_needs_its_trials():
+    with pytest.raises(ParameterError, match="amc_over must be one of"):
+        EffortParams(amc_over="attempt")
+    with pytest.raises(ParameterError, match="no such trials"):
+        session_effort([np.ones(10)], 100.0, params=EffortParams(amc_over="training"))
+    with pytest.raises(ParameterError, match="n_training"):
+        session_effort([np.ones(10)], 100.0, n_training=2)
+    no_training = session_effort([np.ones(10), 2 * np.ones(10)], 100.0)
+    assert math.isnan(no_training.training_mean_percent)
+    assert no_training.line_percent == no_training.mean_percent  # no training: all trials
+
+
 # --- figures and table ---------------------------------------------------------------------------
 
 
