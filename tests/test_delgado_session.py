@@ -90,3 +90,14 @@ def test_the_session_report_has_exo_columns_not_mahi_ones(two_sessions, tmp_path
     assert "mean_kd_nms_per_deg" not in table.columns and "repetitions" not in table.columns
     assert table.loc[0, "trials"] == 2
     assert table.loc[0, "model_accuracy_pct"] == pytest.approx(reps[0].accuracy_pct)
+
+
+def test_exo_subjects_seeds_are_parsed_and_bounded():
+    from asneeded._validation import ParameterError
+    from asneeded.apps.cli.exo import MAX_SEEDS, parse_seeds
+
+    assert parse_seeds("0-4") == [0, 1, 2, 3, 4] and parse_seeds("2,5-6") == [2, 5, 6]
+    for bad, match in (("4-2", "like 0-4"), ("x", "like 0-4"), ("-1", "like 0-4"),
+                       (f"0-{MAX_SEEDS}", "more than"), ("0-99999999999", "like 0-4")):  # fmt: skip
+        with pytest.raises(ParameterError, match=match):
+            parse_seeds(bad)

@@ -240,21 +240,31 @@ def _progress() -> Progress:
     )
 
 
+#: The most seeds ``exo subjects --seeds`` runs (five sessions of about 9 s each per seed).
+MAX_SEEDS = 100
+
+
 def parse_seeds(text: str) -> list[int]:
-    """Seeds from "0-4", "0,2,5" or "3" (whole numbers >= 0)."""
-    seeds: list[int] = []
+    """Seeds from "0-4", "0,2,5" or "3": whole numbers from 0 to MAX_SEED, at most MAX_SEEDS."""
+    from asneeded.session.therapy import MAX_SEED
+
+    spans: list[tuple[int, int]] = []
     try:
         for part in text.split(","):
             lo, _, hi = part.strip().partition("-")
             first, last = int(lo), int(hi) if hi else int(lo)
-            if first < 0 or last < first:
+            if not 0 <= first <= last <= MAX_SEED:
                 raise ValueError
-            seeds.extend(range(first, last + 1))
+            spans.append((first, last))
     except ValueError:
         raise ParameterError(
-            f"--seeds must be like 0-4 or 0,2,5 (whole numbers >= 0), got {text!r}"
+            f"--seeds must be like 0-4 or 0,2,5 (whole numbers from 0 to {MAX_SEED}), got {text!r}"
         ) from None
-    return seeds
+    if sum(last - first + 1 for first, last in spans) > MAX_SEEDS:
+        raise ParameterError(
+            f"--seeds asks for more than {MAX_SEEDS} seeds (each runs five sessions), got {text!r}"
+        )
+    return [k for first, last in spans for k in range(first, last + 1)]
 
 
 def subjects_table(
