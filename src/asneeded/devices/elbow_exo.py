@@ -9,8 +9,9 @@ is strapped in.
 
 Physics. The straps couple the limb to the holder like a stiff spring-damper (``strap_*``); the
 stepper follows its own step train, unaffected by the patient (its holding torque, geared, is far
-above what the arm can produce). The torque the holder exerts on the forearm is therefore what the
-patient model's ``robot torque`` is, and the FSR sees its part of it:
+above what the arm can produce). The torque the holder exerts on the forearm (the straps') is the
+patient model's ``robot torque``, plus the subject's guarding torque where it has one (an
+involuntary muscle torque, :class:`StrappedArm`), and the FSR sees the straps' part of it:
 
     F_FSR = load_share · max(τ_holder, 0) / lever_arm       (N)
 
