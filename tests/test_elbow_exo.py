@@ -251,9 +251,9 @@ def subjects_seed0():
 
 
 #: How far one seed's model accuracy may lie from Table 1, percentage points. Over seeds 0-4 the
-#: subjects' means lie within 1 point of Table 1 and one seed's accuracy scatters with a standard
-#: deviation of 0.1-1.1 points (s2 the widest; docs/delgado.md): 3 points is the issue's band for
-#: the mean, and holds a single seed at more than 2 standard deviations of the widest subject.
+#: subjects' means lie within 0.3 points of Table 1, one seed's accuracy scatters with a standard
+#: deviation of 0.4-1.1 points (s2 the widest) and the worst single seed is 1.5 points off (s2,
+#: seed 3; docs/delgado.md): 3 points is the issue's band for the mean, twice that worst case.
 ACCURACY_BAND_PP = 3.0
 
 
