@@ -196,6 +196,10 @@ def test_experiment_then_identify_its_baseline(tmp_path):
         assert (out / name).exists(), name
     assert "identified" in proc.stdout and "true" in proc.stdout
     assert "t-test of the direct effects" in proc.stdout and "p < 0.03" in proc.stdout
+    # the effects table is labelled with units, as the reports are, never by its raw keys
+    assert "peak robot force (N)" in proc.stdout
+    assert "direct effect, assisted, step 151 (cm)" in proc.stdout
+    assert "peak_robot_force_N" not in proc.stdout and "_cm " not in proc.stdout
     summary = json.loads((out / "identification.json").read_text())
     assert summary["identified"]["method"] == "iv"
     assert summary["direct_effect_ttest"]["df"] == 1

@@ -316,9 +316,11 @@ def _run_experiment(
     console.print(
         f"robot gains (eq. 10, λ_R = {lambda_r:g}): " + result.gains.describe(), markup=False
     )
-    eff = Table("effect", "cm / N", title="second experiment")
+    from asneeded.apps.report import human_label  # the reports' labels, with units
+
+    eff = Table("effect", "value", title="second experiment")
     for key, value in result.effects.items():
-        eff.add_row(key, f"{value:.3f}")
+        eff.add_row(human_label(key), f"{value:.3f}")
     console.print(eff)
     tt = result.ttest
     console.print(
