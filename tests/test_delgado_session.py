@@ -63,10 +63,25 @@ def test_training_trials_carry_semg_and_the_amc_is_the_sessions_maximum(two_sess
 
 def test_exo_sessions_are_numbered_per_patient(two_sessions):
     """The manifest lacked session_number (sessions list showed None)."""
-    path, _, reps, _ = two_sessions
+    path, code, reps, _ = two_sessions
     with Store(path) as db:
         numbers = [db.get_session(r.session_id).manifest["session_number"] for r in reps]
     assert numbers == [1, 2]
+    assert [r.number for r in reps] == [1, 2] and {r.patient for r in reps} == {code}
+
+
+def test_the_terminal_names_an_exo_session_as_every_command_does(two_sessions):
+    """It printed "session id N" without the patient's own session number."""
+    from rich.console import Console
+
+    from asneeded.apps.cli.exo import _print_session
+
+    _, code, reps, _ = two_sessions
+    console = Console(record=True, width=200)
+    _print_session(reps[1], console)
+    assert f"session id {reps[1].session_id}: {code}'s session 2: model accuracy" in (
+        console.export_text()
+    )
 
 
 def test_progress_is_told_per_training_repetition_and_attempt(two_sessions):

@@ -227,6 +227,8 @@ class ExoSessionReport:
     trials: list[dict[str, Any]]
     effort: dict[str, Effort]
     stopped: bool = False
+    patient: str | None = None  # the pseudonymous code
+    number: int | None = None  # the patient's session number (session_id is the store's)
     model: FSRIntentModel | None = None
     training: dict[str, np.ndarray] | None = None  # angle_deg, fsr_v (filtered) of the training
     attempts: dict[str, Any] | None = None  # time series of the attempts, for the figures
@@ -334,6 +336,7 @@ def run_exo_session(
     state = (patient.attributes or {}).get("exo_subject")
     rig = _Rig(patient.preset, cfg, seed, state)
     s = cfg.strategy
+    number = len(store.list_sessions(patient_code)) + 1  # the patient's session number
     manifest = {
         "software": {"package": "asneeded", "version": asneeded.__version__},
         "device": {"kind": "sim-elbow-exo", "rate_hz": rig.exo_params.rate_hz},
@@ -350,7 +353,7 @@ def run_exo_session(
             "effort_envelope_window_s": cfg.effort.envelope_window_s,
         },
         "patient": {"preset": patient.preset},
-        "session_number": len(store.list_sessions(patient_code)) + 1,
+        "session_number": number,
         "supervisor": rig.supervisor.limits.to_dict(),
         "seed": seed,
         "dofs": ["elbow"],
@@ -580,7 +583,9 @@ def run_exo_session(
         store.record_event(sid, rig.t, "session", "aborted", {"message": "operator stop"})
         store.end_session(sid, status="aborted")
         stopped = True
-        return ExoSessionReport(sid, math.nan, [], {}, stopped=True)
+        return ExoSessionReport(
+            sid, math.nan, [], {}, stopped=True, patient=patient_code, number=number
+        )
     except _FaultedError:
         record_supervisor_events(
             store, sid, rig.supervisor.events, lambda t: _trial_at(trial_starts, t)
@@ -610,6 +615,8 @@ def run_exo_session(
         trials,
         effort,
         stopped=stopped,
+        patient=patient_code,
+        number=number,
         model=model,
         training={"angle_deg": theta_tr, "fsr_v": fsr_tr},
         attempts={

@@ -113,6 +113,13 @@ def exo_report_row(summary: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def _label(rep: ExoSessionReport) -> str:
+    """The session as every command names it (store id and the patient's session number)."""
+    from asneeded.apps.cli.session import session_label  # session.py imports this module
+
+    return session_label(rep.session_id, rep.patient or "?", rep.number)
+
+
 def _print_session(rep: ExoSessionReport, console: Console) -> None:
     table = Table(
         "trial",
@@ -121,7 +128,7 @@ def _print_session(rep: ExoSessionReport, console: Console) -> None:
         "take-over\n(deg)",
         "biceps\n(% AMC)",
         "triceps\n(% AMC)",
-        title=f"session id {rep.session_id}: model accuracy {rep.accuracy_pct:.1f} % (eq. 7)",
+        title=f"{_label(rep)}: model accuracy {rep.accuracy_pct:.1f} % (eq. 7)",
     )
     for t in rep.trials:
         table.add_row(
@@ -207,7 +214,7 @@ def run_exo(
                 )
             if rep.stopped:
                 console.print(
-                    f"session {rep.session_id} stopped by the operator (through the safety "
+                    f"{_label(rep)} stopped by the operator (through the safety "
                     "supervisor: speed faded to zero); its finished trials are stored"
                 )
                 raise typer.Exit(130)  # as an interrupted command
