@@ -74,7 +74,7 @@ def test_the_terminal_names_an_exo_session_as_every_command_does(two_sessions):
     """It printed "session id N" without the patient's own session number."""
     from rich.console import Console
 
-    from asneeded.apps.cli.exo import _print_session
+    from asneeded.apps.cli.exo import _print_session, _title
 
     _, code, reps, _ = two_sessions
     console = Console(record=True, width=200)
@@ -82,6 +82,7 @@ def test_the_terminal_names_an_exo_session_as_every_command_does(two_sessions):
     assert f"session id {reps[1].session_id}: {code}'s session 2: model accuracy" in (
         console.export_text()
     )
+    assert _title(reps[1]) == f"Session id {reps[1].session_id}: {code}'s session 2"  # figures
 
 
 def test_progress_is_told_per_training_repetition_and_attempt(two_sessions):

@@ -68,10 +68,7 @@ def write_session_outputs(rep: ExoSessionReport, out: Path) -> list[Path]:
                 lower,
                 upper,
                 out / "model.png",
-                title=(
-                    f"Session id {rep.session_id}: trained model "
-                    f"(accuracy {rep.accuracy_pct:.1f} %)"
-                ),
+                title=(f"{_title(rep)}: trained model (accuracy {rep.accuracy_pct:.1f} %)"),
             )
         )
     if rep.attempts is not None and rep.attempts["t_s"].size:
@@ -84,15 +81,12 @@ def write_session_outputs(rep: ExoSessionReport, out: Path) -> list[Path]:
                 a["takeover_s"],
                 a["starts_s"],
                 out / "attempts.png",
-                title=f"Session id {rep.session_id}: attempted trials "
-                "(o: the exoskeleton took over)",
+                title=f"{_title(rep)}: attempted trials (o: the exoskeleton took over)",
             )
         )
     for muscle, eff in rep.effort.items():
         written.append(
-            fig.plot_effort(
-                eff, out / f"effort-{muscle}.png", title=f"Session id {rep.session_id}: {muscle}"
-            )
+            fig.plot_effort(eff, out / f"effort-{muscle}.png", title=f"{_title(rep)}: {muscle}")
         )
     if rep.trials:
         written.append(fig.write_trial_table(rep.trials, out / "trials.csv"))
@@ -118,6 +112,12 @@ def _label(rep: ExoSessionReport) -> str:
     from asneeded.apps.cli.session import session_label  # session.py imports this module
 
     return session_label(rep.session_id, rep.patient or "?", rep.number)
+
+
+def _title(rep: ExoSessionReport) -> str:
+    """The session's name at the head of a figure, as the reports title a session."""
+    label = _label(rep)
+    return label[0].upper() + label[1:]
 
 
 def _print_session(rep: ExoSessionReport, console: Console) -> None:
