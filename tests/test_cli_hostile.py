@@ -50,6 +50,7 @@ HEAVY: dict[str, list[tuple[str, str]]] = {
     "exo subjects": [("asneeded.apps.cli.exo", "subjects_table")],  # 5 exo sessions, ~1 min
     "emken demo": [("asneeded.apps.cli.emken", "run_scenario")],  # 5 figures + the experiment
     "emken experiment": [("asneeded.apps.cli.emken", "write_experiment")],  # its figures
+    "population spread": [("asneeded.apps.cli.population", "session_one_spread")],  # sessions
     "session run": [
         ("asneeded.apps.cli.session", "run_programme"),
         ("asneeded.apps.cli.exo", "run_exo"),
@@ -223,6 +224,8 @@ def _base(command: str, w: dict[str, object]) -> tuple[list[str], dict[str, str 
             {"--factors": "age", "--bins": "age=40,55", "--seed": "0"},
         ),
         "store check": ([], {}),
+        "population show": (["frullo-isci"], {"--n": "3", "--seed": "0"}),
+        "population spread": (["frullo-isci"], {"--n": "2", "--minutes": "1", "--dof": "elbow"}),
     }
     args, opts = table[command]
     return list(args), dict(opts)

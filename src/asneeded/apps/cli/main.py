@@ -34,7 +34,17 @@ from typer._click.exceptions import ClickException, NoArgsIsHelpError, UsageErro
 
 import asneeded
 from asneeded._validation import ParameterError
-from asneeded.apps.cli import emken, emulate, exo, outcomes, report, session, store, study
+from asneeded.apps.cli import (
+    emken,
+    emulate,
+    exo,
+    outcomes,
+    population,
+    report,
+    session,
+    store,
+    study,
+)
 from asneeded.devices.serial_device import SerialDeviceError
 from asneeded.store import StoreError
 
@@ -67,6 +77,7 @@ app.add_typer(exo.exo_app, name="exo")
 app.add_typer(report.report_app, name="report")
 app.add_typer(outcomes.outcomes_app, name="outcomes")
 app.add_typer(study.study_app, name="study")
+app.add_typer(population.population_app, name="population")
 app.add_typer(store.store_app, name="store")
 app.command("emulate")(emulate.emulate)
 
