@@ -44,8 +44,11 @@ moves, as a fraction of the movement:
 
 - slacking, Emken et al. eq. 3 applied to effort: effort ← clip(f_s effort + g_s e, effort_min, 1)
   with g_s = (1 − f_s)/e_ref; a robot that keeps the limb on (or ahead of) the plan lets it decay;
-- recovery: ρ ← ρ + r · min(W⁺/W_ref, 2) · (1 − ρ), W⁺ the patient's positive voluntary work;
-  strength, γ, φ and spasticity move from today's values toward the recovered ones with ρ;
+- recovery: ρ ← ρ + min(r · min(d, cap), 1) · (1 − ρ), r the patient's recovery rate and d the
+  dose of the recovery hypothesis in force (:mod:`asneeded.models.recovery`; by default ``work``,
+  d = W⁺/W_ref, W⁺ the patient's positive voluntary work, cap 2; ``equal`` gives its dose once
+  per session in :meth:`JointPatients.end_session` instead); strength, γ, φ and spasticity move
+  from today's values toward the recovered ones with ρ;
 - fatigue: F ← F + (F_max − F)(1 − exp(−L/L_ref)), L = ∫|τ_vol|/S dt; rest: F ← F exp(−h/τ_rest).
 
 Parameters live in :class:`JointPatientParams` (validated, frozen, one value per patient); the state
@@ -64,6 +67,7 @@ from numba import njit, prange
 from numpy.typing import ArrayLike, NDArray
 
 from asneeded._validation import ParameterError, batch_array, cohort_size, require
+from asneeded.models.recovery import RecoveryModel, recovery_increment
 
 __all__ = [
     "CURSOR_AHEAD",
@@ -752,13 +756,6 @@ def effort_update(f_s: float, e_ref: float, e_min: float, effort: float, error: 
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def recovery_update(rate: float, w_ref: float, rho: float, work: float) -> float:
-    """Use-dependent recovery: ρ += rate · min(W⁺/W_ref, 2) · (1 − ρ) (diminishing returns)."""
-    dose = min(max(work, 0.0) / w_ref, 2.0)  # capped so one huge trial is not a session
-    return rho + rate * dose * (1.0 - rho)
-
-
-@njit(cache=True, inline="always", error_model="numpy")
 def fatigue_update(f_max: float, load_ref: float, fatigue: float, load: float) -> float:
     """Fatigue after a trial: F += (F_max − F)(1 − exp(−L/L_ref)), L = ∫|τ_vol|/S dt (s)."""
     return fatigue + (f_max - fatigue) * (1.0 - math.exp(-load / load_ref))
@@ -1091,8 +1088,9 @@ def _advance_kernel_parallel(
 
 
 @njit(cache=True, error_model="numpy")
-def _end_trial_kernel(p, x, out):
-    """Trial-clock updates (slacking, recovery, fatigue) and the summary rows of ``out``."""
+def _end_trial_kernel(p, x, out, rec):
+    """Trial-clock updates (slacking, recovery, fatigue) and the summary rows of ``out``;
+    ``rec``: the recovery hypothesis (:meth:`RecoveryModel.packed`)."""
     for j in range(p.shape[1]):
         lag = math.sqrt(x[X_LAG2, j] / x[X_LAGT, j]) if x[X_LAGT, j] > 0.0 else 0.0
         out[0, j] = x[X_WORK, j]
@@ -1108,16 +1106,29 @@ def _end_trial_kernel(p, x, out):
         out[10, j] = x[X_START, j]
         out[11, j] = x[X_ANGLE, j]
         amplitude = max(abs(x[X_TARGET, j] - x[X_START, j]), p[P_TOL, j])
+        error = lag / amplitude  # the error the patient experienced, fraction of the movement
+        x[X_RHO, j] = recovery_increment(
+            rec, p[P_RRATE, j], p[P_WREF, j], x[X_RHO, j], x[X_WORK, j], x[X_REACHED, j],
+            x[X_LOAD, j], error, 0.0, False,
+        )  # fmt: skip
         x[X_EFFORT, j] = effort_update(
-            p[P_FS, j], p[P_EREF, j], p[P_EMIN, j], x[X_EFFORT, j], lag / amplitude
+            p[P_FS, j], p[P_EREF, j], p[P_EMIN, j], x[X_EFFORT, j], error
         )  # slacking (Emken eq. 3), error normalized by the movement
-        x[X_RHO, j] = recovery_update(p[P_RRATE, j], p[P_WREF, j], x[X_RHO, j], x[X_WORK, j])
         x[X_FATIGUE, j] = fatigue_update(p[P_FMAX, j], p[P_FLOAD, j], x[X_FATIGUE, j], x[X_LOAD, j])
         x[X_TRIALS, j] += 1.0
         x[X_IN, j] = 0.0  # relaxed until the next begin_trial
         out[12, j] = x[X_EFFORT, j]
         out[13, j] = x[X_RHO, j]
         out[14, j] = x[X_FATIGUE, j]
+
+
+@njit(cache=True, error_model="numpy")
+def _session_recovery_kernel(p, x, rec, therapy_min):
+    """A session's end: the recovery of a per-session hypothesis (``equal``), else none."""
+    for j in range(p.shape[1]):
+        x[X_RHO, j] = recovery_increment(
+            rec, p[P_RRATE, j], p[P_WREF, j], x[X_RHO, j], 0.0, 0.0, 0.0, 0.0, therapy_min, True
+        )
 
 
 @njit(cache=True, error_model="numpy")
@@ -1342,6 +1353,9 @@ class JointPatients:
         state: a saved :class:`JointPatientState` to continue from (its seeds are used).
         angle_rad: starting angle for a new state (default: where each relaxed joint rests,
             :meth:`JointPatientParams.relaxed_angle_rad`).
+        recovery: what drives recovery (:class:`~asneeded.models.recovery.RecoveryModel`; the
+            default is the ``work`` hypothesis). A modelling assumption of the simulation, not of
+            one patient: the patient's own capacity is its ``recovery_rate``.
     """
 
     def __init__(
@@ -1351,9 +1365,16 @@ class JointPatients:
         *,
         state: JointPatientState | None = None,
         angle_rad: ArrayLike | None = None,
+        recovery: RecoveryModel | None = None,
     ) -> None:
         n = params.n
         self.params = params
+        if recovery is None:
+            recovery = RecoveryModel()
+        elif not isinstance(recovery, RecoveryModel):
+            raise ParameterError(f"recovery must be a RecoveryModel, got {type(recovery).__name__}")
+        self.recovery = recovery
+        self._recovery = recovery.packed()
         if state is None:
             if isinstance(seed, int | np.integer):
                 seeds = [int(seed) + j for j in range(n)]
@@ -1452,14 +1473,15 @@ class JointPatients:
     def end_trial(self) -> dict[str, NDArray]:
         """End the trial: the summary (see :data:`SUMMARY_KEYS`) and the trial-level updates.
 
-        Effort follows the slacking update from this trial's lag, recovery grows with the
-        patient's positive work, fatigue with the relative effort. The patient then relaxes.
+        Effort follows the slacking update from this trial's lag, recovery grows with the dose
+        of :attr:`recovery` (by default the patient's positive work), fatigue with the relative
+        effort. The patient then relaxes.
         """
         x = self.state.x
         if not np.all(x[X_IN] > 0.5):
             raise RuntimeError("end_trial called outside a trial: call begin_trial first")
         out = np.empty((len(SUMMARY_KEYS), self.n))
-        _end_trial_kernel(self.params._packed, x, out)
+        _end_trial_kernel(self.params._packed, x, out, self._recovery)
         self._dt = math.nan
         summary: dict[str, NDArray] = dict(zip(SUMMARY_KEYS, out, strict=True))
         summary["reached"] = summary["reached"] > 0.5
@@ -1473,10 +1495,27 @@ class JointPatients:
         _rest_kernel(self.params._packed, self.state.x, float(hours))
         self._dt = math.nan
 
-    def end_session(self, rest_hours: float = 48.0) -> None:
-        """End a session and rest ``rest_hours`` (default 48 h, as between MAHI sessions)."""
+    def end_session(self, rest_hours: float = 48.0, therapy_minutes: float | None = None) -> None:
+        """End a session and rest ``rest_hours`` (default 48 h, as between MAHI sessions).
+
+        ``therapy_minutes``: the minutes of therapy the session scheduled for this joint, which a
+        per-session recovery hypothesis (``equal``) turns into recovery; required under it.
+        """
         if np.any(self.state.x[X_IN] > 0.5):
             raise RuntimeError("end_session called inside a trial: call end_trial first")
+        if self.recovery.per_session:
+            if therapy_minutes is None:
+                raise ParameterError(
+                    f"the {self.recovery.name!r} recovery hypothesis gives its dose per minute of "
+                    "therapy: give end_session(therapy_minutes=...)"
+                )
+            if not (math.isfinite(therapy_minutes) and therapy_minutes >= 0):
+                raise ParameterError(
+                    f"therapy_minutes must be finite and >= 0 (min), got {therapy_minutes!r}"
+                )
+            _session_recovery_kernel(
+                self.params._packed, self.state.x, self._recovery, float(therapy_minutes)
+            )
         self.rest(rest_hours)
         self.state.x[X_SESSIONS] += 1.0
 
@@ -1645,13 +1684,20 @@ class JointPatients:
     # ---- persistence ----------------------------------------------------------------------------
 
     def to_dict(self) -> dict[str, Any]:
-        """Parameters and state as plain lists (JSON-serializable)."""
-        return {"params": self.params.to_dict(), "state": self.state.to_dict()}
+        """Parameters, state and recovery hypothesis as plain lists (JSON-serializable)."""
+        return {
+            "params": self.params.to_dict(),
+            "state": self.state.to_dict(),
+            "recovery": self.recovery.to_dict(),
+        }
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> JointPatients:
-        """Patients saved by :meth:`to_dict`; they continue exactly where they stopped."""
+        """Patients saved by :meth:`to_dict`; they continue exactly where they stopped (a
+        dict without a recovery hypothesis, saved before they were named: ``work``)."""
+        rec = data.get("recovery")
         return cls(
             JointPatientParams.from_dict(data["params"]),
             state=JointPatientState.from_dict(data["state"]),
+            recovery=RecoveryModel.from_dict(rec) if rec else None,
         )
