@@ -383,8 +383,14 @@ def patient_report(store: Store, code: str, out: Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     sessions.to_csv(out / "sessions.csv", index=False)
     faults.to_csv(out / "faults.csv", index=False)  # no faults is a finding: header only
+    # which recovery hypothesis drove the virtual patient (docs/recovery.md), session by session
+    recs = [
+        (store.get_session(i.id).manifest or {}).get("recovery") for i in store.list_sessions(code)
+    ]
+    said = sorted({f"{r['hypothesis']} ({', '.join(f'{k}={v}' for k, v in r['params'].items())}): "
+                   f"{r['says']}" if r else "not recorded" for r in recs})  # fmt: skip
     intro = [
-        f"<p>{n} completed session(s).</p>",
+        f"<p>{n} completed session(s). Recovery hypothesis: {html.escape('; '.join(said))}.</p>",
         _table(sessions, "Sessions: status, faults and why an aborted session ended"),
         _faults_html(faults, "Faults of every session (time in s of session time)"),
     ]

@@ -42,6 +42,7 @@ from asneeded.devices.base import Device
 from asneeded.devices.sim import SimDevice, mahi_info
 from asneeded.models.joint_patient import JointPatientParams, JointPatients, JointPatientState
 from asneeded.models.joint_presets import get_preset
+from asneeded.models.recovery import RecoveryModel
 from asneeded.session.errors import DeviceLostError, SessionAbortedError, StopRequest, stopped
 from asneeded.session.events import record_supervisor_events
 from asneeded.session.protocols import (
@@ -106,6 +107,14 @@ class TherapyConfig:
         velocity_limit_rad_s: the supervisor's velocity limit.
         watchdog_timeout_s: the supervisor trips when the device's latest sample is older than
             this (a real-time device; the simulation's samples are never late).
+        recovery: what drives the virtual patient's recovery in this session (a named
+            hypothesis, :class:`~asneeded.models.recovery.RecoveryModel`; default ``work``).
+            It is set here, with the session, and not in the patient's parameters: it is an
+            assumption of the simulated experiment that must hold for every patient of a trial
+            alike (a population draws patients, not hypotheses), it is recorded in each
+            session's manifest, and the patient's own capacity (recovery_rate) stays with the
+            patient. Only the simulated MAHI Exo-II applies it: a device's virtual patient (the
+            emulator) recovers by its own model, so another hypothesis is refused there.
     """
 
     controller: str = "aan"
@@ -117,8 +126,13 @@ class TherapyConfig:
     record_ticks: bool = True
     velocity_limit_rad_s: float = 8.0
     watchdog_timeout_s: float = 0.05
+    recovery: RecoveryModel = field(default_factory=RecoveryModel)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.recovery, RecoveryModel):
+            raise ParameterError(
+                f"recovery must be a RecoveryModel, got {type(self.recovery).__name__}"
+            )
         if self.controller not in CONTROLLERS:
             raise ParameterError(
                 f"controller must be one of {CONTROLLERS}, got {self.controller!r}"
@@ -202,10 +216,12 @@ class _Dof:
                 raise ParameterError(f"the device serves {list(info.dofs)}, the session {dof!r}")
             self.device: Device = device
         else:
+            rec = cfg.recovery
             if state is None:
-                self.patients = JointPatients(params, seed=seed)
+                self.patients = JointPatients(params, seed=seed, recovery=rec)
             else:
-                self.patients = JointPatients(params, state=JointPatientState.from_dict(state))
+                state_ = JointPatientState.from_dict(state)
+                self.patients = JointPatients(params, state=state_, recovery=rec)
             info = mahi_info(dof)
             self.device = SimDevice(self.patients, info)
         limits = SupervisorLimits(
@@ -536,6 +552,11 @@ def _run_session(
     else:
         preset_name, states = new_preset, {}
     preset = get_preset(preset_name)
+    if device is not None and cfg.recovery != RecoveryModel():
+        raise ParameterError(
+            f"the recovery hypothesis {cfg.recovery.name!r} needs the simulated MAHI Exo-II: a "
+            "device's virtual patient (the emulator) recovers by its own model (work)"
+        )
     manifest = {
         "software": {"package": "asneeded", "version": asneeded.__version__},
         "device": {"kind": "sim-mahi-exo-ii", "rate_hz": 1000.0},  # replaced below for a device
@@ -545,6 +566,7 @@ def _run_session(
         "session_number": number,
         "seed": seed,
         "dofs": list(cfg.dofs),
+        "recovery": cfg.recovery.to_dict(),  # the hypothesis that drove the patient's recovery
     }
     dofs = {}
     if device is not None:
@@ -619,8 +641,8 @@ def _run_session(
     new_states = dict(states)
     timing = _record_timing(store, session_id, dofs)
     for dof, d in dofs.items():
-        if d.patients is not None:
-            d.patients.end_session(rest_hours=48.0)
+        if d.patients is not None:  # the joint's scheduled minutes: the same for every group
+            d.patients.end_session(rest_hours=48.0, therapy_minutes=per_dof_s / 60.0)
             new_states[dof] = d.patients.state.to_dict()
     store.update_attributes(patient_code, {"virtual_patient": new_states})
     store.end_session(session_id)

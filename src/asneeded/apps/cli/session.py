@@ -23,6 +23,7 @@ from asneeded.apps.cli.options import id_argument
 from asneeded.apps.cli.paths import output_folder
 from asneeded.models.delgado_subjects import subject_names
 from asneeded.models.joint_presets import preset_names
+from asneeded.models.recovery import RECOVERY_HYPOTHESES, RecoveryModel
 from asneeded.session.errors import SessionAbortedError, StopRequest
 from asneeded.session.protocols import DOFS, MAX_SESSION_MINUTES, ProtocolParams
 from asneeded.session.therapy import MAX_SEED, SessionReport, TherapyConfig, run_programme
@@ -260,6 +261,41 @@ def _say_aborted(db: Store, exc: SessionAbortedError, got: list[str]) -> int:
     return EXIT_ABORTED
 
 
+def parse_recovery(text: str | None) -> RecoveryModel:
+    """``--recovery NAME[:KEY=VALUE,...]`` as a RecoveryModel (ParameterError, listing the
+    names or the hypothesis's parameters, when it is not one)."""
+    if text is None:
+        return RecoveryModel()
+    name, _, rest = text.partition(":")
+    name = name.strip()
+    if name not in RECOVERY_HYPOTHESES:
+        raise ParameterError(
+            f"unknown --recovery {name!r}; the recovery hypotheses are "
+            f"{', '.join(RECOVERY_HYPOTHESES)} (docs/recovery.md)"
+        )
+    allowed = RECOVERY_HYPOTHESES[name][1]
+    kwargs: dict[str, Any] = {}
+    for item in filter(None, (part.strip() for part in rest.split(","))):
+        key, eq, value = item.partition("=")
+        key = key.strip()
+        if not eq or key not in allowed:
+            raise ParameterError(
+                f"--recovery {name}: {item!r} is not KEY=VALUE with KEY one of {', '.join(allowed)}"
+            )
+        if key == "completed_only":
+            if value.strip().lower() not in ("true", "false", "1", "0", "yes", "no"):
+                raise ParameterError(f"--recovery {name}: completed_only is true or false")
+            kwargs[key] = value.strip().lower() in ("true", "1", "yes")
+        else:
+            try:
+                kwargs[key] = float(value)
+            except ValueError:
+                raise ParameterError(
+                    f"--recovery {name}: {key} must be a number, got {value.strip()!r}"
+                ) from None
+    return RecoveryModel(name=name, **kwargs)
+
+
 @session_app.command("run")
 def run(
     patient_preset: str | None = typer.Option(
@@ -295,6 +331,16 @@ def run(
         None,
         help=f"MAHI Exo-II: session budget in minutes (default 90; at most "
         f"{MAX_SESSION_MINUTES:g}; with ~5 min set-up).",
+        rich_help_panel=_MAHI,
+    ),
+    recovery: str | None = typer.Option(
+        None,
+        "--recovery",
+        metavar="NAME[:KEY=VALUE,...]",
+        help="MAHI Exo-II: what drives the virtual patient's recovery, one of "
+        f"{', '.join(RECOVERY_HYPOTHESES)} (default work: positive voluntary work, which "
+        "favours AAN by construction; equal: both controllers' patients recover alike), "
+        "optionally with parameters, e.g. equal:movements_per_minute=4 (docs/recovery.md).",
         rich_help_panel=_MAHI,
     ),
     evaluation_round_trips: int | None = typer.Option(
@@ -413,7 +459,7 @@ def run(
     mahi_given = {
         "dof": dof, "minutes": minutes, "report": report,
         "evaluation_round_trips": evaluation_round_trips, "calibration_s": calibration_s,
-        "evaluation_s": evaluation_s,
+        "evaluation_s": evaluation_s, "recovery": recovery,
     }  # fmt: skip
     link_given = {"lockstep": lockstep, "inject": inject}
     if device == "elbow-exo":
@@ -471,7 +517,13 @@ def run(
         ),
         evaluation_s=m["evaluation_s"],
         record_ticks=ticks,
+        recovery=parse_recovery(recovery),
     )
+    if real and cfg.recovery != RecoveryModel():
+        raise ParameterError(
+            f"--recovery {cfg.recovery.name} needs the simulated MAHI Exo-II (--device "
+            "mahi-exo-ii): a device's virtual patient recovers by its own model (work)"
+        )
     factory, realtime = None, None
     if real:
         from asneeded.devices.connect import device_factory
@@ -658,6 +710,9 @@ def session_summary(db: Store, session_id: int) -> dict[str, Any]:
         "dofs": out,
         "events": [{"time_s": e.time_s, "kind": e.kind, "cause": e.cause} for e in detail.events],
         "realtime": realtime_stats(detail),
+        # the recovery hypothesis that drove the virtual patient (None: not recorded, a session
+        # from before hypotheses were named, or a device whose patient is not simulated here)
+        "recovery": detail.manifest.get("recovery"),
     }
     if (detail.manifest.get("controller") or {}).get("kind") == "fsr":
         summary.update(exo_attempts(detail))
@@ -755,5 +810,8 @@ def show(
             str(len(d["trials"])),
         )
     console.print(table)
+    if summary.get("recovery"):
+        rec = RecoveryModel.from_dict(summary["recovery"])
+        console.print(f"recovery: {rec.describe()}: {rec.hypothesis}", highlight=False)
     for dof, t in ((summary["realtime"] or {}).get("timing") or {}).items():
         console.print(f"timing {dof}: {_timing_line(t)}", highlight=False)
