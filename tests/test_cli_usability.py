@@ -205,8 +205,8 @@ def test_a_stored_exoskeleton_patient_on_the_mahi_says_add_device_elbow_exo(tmp_
 # ------------------------------------------------ session run --help in panels
 PANELS = {
     "Common": ["--patient-preset", "--patient", "--device", "--controller", "--sessions", "--seed"],
-    "MAHI Exo-II": ["--dof", "--minutes", "--evaluation-round-trips", "--calibration-s",
-                    "--evaluation-s"],
+    "MAHI Exo-II": ["--dof", "--minutes", "--recovery", "--evaluation-round-trips",
+                    "--calibration-s", "--evaluation-s"],
     "Elbow exoskeleton": ["--rom", "--speed", "--trials", "--emg", "--aan", "--dwell"],
     "Real-time device": ["--lockstep", "--inject"],
     "Output": ["--store", "--ticks-dir", "--ticks", "--report", "--out"],
@@ -240,7 +240,7 @@ def test_session_run_help_groups_the_options_by_device(monkeypatch) -> None:
         (title,) = [t for t in panels if t.startswith(prefix)]
         assert panels[title] == options, (title, panels[title])
     grouped = [o for options in PANELS.values() for o in options]
-    assert len(grouped) == 24 and len(set(grouped)) == 24
+    assert len(grouped) == 25 and len(set(grouped)) == 25
     assert "KIND[=VALUE][@WHEN][/SECONDS]" in ran.out  # shown as written, not taken as markup
 
 
