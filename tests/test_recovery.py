@@ -197,6 +197,11 @@ def test_cli_records_the_hypothesis_and_shows_it(tmp_path) -> None:
     data = json.loads(_cli("session", "show", "1", "--json", "--store", db).out)
     assert data["recovery"] == RecoveryModel("equal", movements_per_minute=4.0).to_dict()
     assert data["manifest"]["recovery"]["hypothesis"] == "equal"
+    from asneeded.apps.report import patient_report
+
+    with Store(db) as s:
+        page = patient_report(s, data["patient"], tmp_path / "report").read_text()
+    assert "Recovery hypothesis: equal (movements_per_minute=4.0): a fixed dose per minute" in page
 
 
 @pytest.mark.parametrize(
