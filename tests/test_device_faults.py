@@ -330,6 +330,8 @@ def _noise(trial: Trial, expected: set[FaultCause]) -> bool:
     i = trial.trip
     if i is None:
         return False
+    if math.isnan(trial.injected_s):
+        return True  # a trip (a stall) ended the movement before anything was injected
     if trial.time_s[i] < trial.injected_s:
         return True  # before the injection: nothing was injected yet
     f = trial.faults
