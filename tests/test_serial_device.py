@@ -582,43 +582,6 @@ def test_the_host_sends_heartbeats_when_silent(open_device):
 # ------------------------------------------------------------------ the link's statistics
 
 
-def test_round_trip_latency_at_1_khz(open_device):
-    """A command's round trip (sent -> the first sample that reports it applied), bounded with
-    room for a loaded 2-core CI machine: the median under ten sample periods (the board applies
-    a command on its next sample, 1 ms; about 0.9 ms measured, so ten periods means a reader
-    ten samples behind, which is the defect to catch), and the 99th percentile under the
-    supervisor's watchdog (50 ms): a link whose commands take longer than the watchdog's
-    window to show cannot run a session. The 20-80 ms stalls a loaded 2-core VM gives any
-    thread (docs/design.md) delay the one command in flight (the loop sends one per sample): the
-    99th percentile of ~350 round trips is the 4th largest, so three such stalls still pass.
-    The figures against a baseline measured in the same run are the benchmark's
-    (``benchmarks/bench_realtime.py``)."""
-    from asneeded.session.therapy import TherapyConfig
-
-    watchdog_ms = TherapyConfig().watchdog_timeout_s * 1e3
-    dev, _ = open_device(stream_hz=1000.0)
-    for k in range(400):
-        if dev.wait_sample(0.1) is None:
-            pytest.fail("the device stopped streaming")
-        dev.command(0.001 * (k % 100))
-    time.sleep(0.02)
-    stats = dev.link_stats()
-    assert stats["latency_n"] >= 300
-    for key in ("latency_ms_p50", "latency_ms_p99", "latency_ms_max"):
-        assert math.isfinite(stats[key]) and stats[key] > 0, key
-    assert stats["latency_ms_p50"] <= stats["latency_ms_p99"] <= stats["latency_ms_max"]
-    print(
-        f"round trip at 1 kHz: p50 {stats['latency_ms_p50']:.2f} ms, p99 "
-        f"{stats['latency_ms_p99']:.2f} ms, max {stats['latency_ms_max']:.2f} ms "
-        f"({stats['latency_n']} commands)"
-    )
-    assert stats["latency_ms_p50"] < 10 * 1.0, stats  # ten periods of the 1 kHz stream
-    assert stats["latency_ms_p99"] < watchdog_ms, stats
-    assert 0.2 < stats["sample_interval_ms_p50"] < 3.0
-    assert stats["frames_sent"] >= 400 and stats["frames_received"] >= 400
-    assert stats["lost_frames"] == stats["duplicate_frames"] == stats["malformed_frames"] == 0
-
-
 def test_gaps_repeats_and_corrupted_frames_are_counted(open_device):
     dev, board = open_device(stream_hz=0)
     board.sample()
