@@ -54,6 +54,9 @@ HEAVY: dict[str, list[tuple[str, str]]] = {
     "population spread": [("asneeded.apps.cli.population", "session_one_spread")],  # sessions
     "trial run": [("asneeded.study.frullo_trial", "run_trial")],  # a whole trial
     "trial null-check": [("asneeded.study.null_check", "null_check")],  # replicated trials
+    "trial power": [("asneeded.apps.cli.studies", "run_study")],  # replications: test_scale.py
+    "sweep": [("asneeded.apps.cli.studies", "run_study")],
+    "study resume": [("asneeded.apps.cli.studies", "run_study")],
     "report trial": [("asneeded.apps.trial_report", "trial_report")],  # tables and figures
     "console": [("uvicorn", "run")],  # serves until stopped: tests/test_console.py runs it
     "session run": [
@@ -209,6 +212,16 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _sweep_file(tmp: Path) -> str:
+    path = tmp / "sweep.toml"
+    if not path.exists():
+        path.write_text(
+            "replications = 1\n[design]\npatients = 4\nsessions = 1\n"
+            '[parameters]\n"aan.r_star_scale" = [1.0, 2.0]\n'
+        )
+    return str(path)
+
+
 def _base(command: str, w: dict[str, object]) -> tuple[list[str], dict[str, str | None]]:
     """Positional values and options of a valid, bounded call of ``command``."""
     tmp = w["tmp"]
@@ -251,6 +264,20 @@ def _base(command: str, w: dict[str, object]) -> tuple[list[str], dict[str, str 
         "trial show": (["1"], {}),
         "trial list": ([], {}),
         "trial null-check": ([], {"--replications": "1"}),
+        "trial power": (
+            [],
+            {
+                "--patients-per-group": "2",
+                "--replications": "1",
+                "--sessions": "1",
+                "--workers": "0",
+            },
+        ),
+        "trial plan": ([], {}),
+        "sweep": ([_sweep_file(tmp)], {"--workers": "0"}),
+        "study list": ([], {}),
+        "study show": (["1"], {}),
+        "study resume": (["1"], {"--workers": "0"}),
         "report trial": (["1"], {"--out": out}),
         "console": ([], {"--port": str(_free_port())}),  # serving is stubbed (HEAVY)
     }

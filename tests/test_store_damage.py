@@ -258,8 +258,10 @@ def test_a_schema_version_that_is_not_a_positive_integer_is_refused(tmp_path, ve
 
 
 def _downgrade_to_v1(conn) -> None:
-    """Turn a version-3 store into what version 1 was (no lease table, no tick counts, no
-    virtual trials)."""
+    """Turn a version-4 store into what version 1 was (no lease table, no tick counts, no
+    virtual trials, no studies)."""
+    conn.exec_driver_sql("DROP TABLE study_results")
+    conn.exec_driver_sql("DROP TABLE studies")
     conn.exec_driver_sql("DROP TABLE virtual_trials")
     conn.exec_driver_sql("DROP TABLE leases")
     conn.exec_driver_sql("ALTER TABLE trials DROP COLUMN n_ticks")
@@ -268,7 +270,7 @@ def _downgrade_to_v1(conn) -> None:
 
 
 def test_a_version_1_store_is_migrated_on_open(open_store):
-    assert SCHEMA_VERSION == 3
+    assert SCHEMA_VERSION == 4
     with open_store() as store:
         code = store.new_patient()
         sid = store.start_session(code, {})
@@ -298,6 +300,7 @@ def test_a_version_1_store_is_migrated_on_open(open_store):
         )  # fmt: skip
         assert store.get_session(sid2).trials[0].n_ticks == 4
         assert store.list_trials() == []  # and the version-3 table exists
+        assert store.list_studies() == []  # and the version-4 ones
         tid = store.create_trial("frullo", {"patients": [code]})
         assert store.get_trial(tid).definition == {"patients": [code]}
 

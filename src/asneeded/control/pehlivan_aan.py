@@ -68,7 +68,7 @@ from asneeded.control.base import Observation, TrialSpec, as_units
 from asneeded.control.trajectories import evaluate_plan, quintic_coefficients
 from asneeded.models.joint_patient import CURSOR_AHEAD, CURSOR_ROWS
 
-__all__ = ["TABLE2", "AANController", "AANParams"]
+__all__ = ["TABLE2", "AANController", "AANParams", "AANTuning"]
 
 DEG = np.pi / 180.0
 
@@ -222,6 +222,39 @@ class AANParams:
             t_end_init=row["t_in"],
         )
         return replace(base, **overrides)
+
+
+@dataclass(frozen=True)
+class AANTuning:
+    """How a session's AAN departs from Table 2, the same in every DOF (a sweep's parameters).
+
+    Attributes:
+        r_star_scale: r* as a multiple of Table 2's value for the DOF (1: the paper's).
+        dkd_max_ratio: ΔK_D,max as a share of the DOF's K_D,in (0.2: see :class:`AANParams`).
+    """
+
+    r_star_scale: float = 1.0
+    dkd_max_ratio: float = 0.2
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.r_star_scale, int | float) and 0 < self.r_star_scale <= 100):
+            raise ParameterError(f"r_star_scale must be > 0 and <= 100, got {self.r_star_scale!r}")
+        if not (isinstance(self.dkd_max_ratio, int | float) and 0 <= self.dkd_max_ratio <= 10):
+            raise ParameterError(f"dkd_max_ratio must be from 0 to 10, got {self.dkd_max_ratio!r}")
+        for dof in TABLE2:
+            self.params(dof)  # r* must stay above r_min in every DOF
+
+    def params(self, dof: str, **overrides: Any) -> AANParams:
+        """Table 2's parameters of ``dof`` with this tuning (and ``overrides``)."""
+        base = AANParams.for_dof(dof)
+        return replace(
+            base, r_star_frac=base.r_star_frac * self.r_star_scale,
+            dkd_max=self.dkd_max_ratio * base.kd_init, **overrides,
+        )  # fmt: skip
+
+    def to_dict(self) -> dict[str, float]:
+        return {"r_star_scale": float(self.r_star_scale),
+                "dkd_max_ratio": float(self.dkd_max_ratio)}  # fmt: skip
 
 
 # Rows of the per-unit state array.

@@ -60,7 +60,7 @@ from numpy.typing import NDArray
 
 from asneeded._validation import ParameterError
 
-__all__ = ["RECOVERY_HYPOTHESES", "RecoveryModel", "recovery_increment"]
+__all__ = ["RECOVERY_HYPOTHESES", "RecoveryModel", "parse_recovery", "recovery_increment"]
 
 #: name -> (hypothesis in one line, the parameters it reads)
 RECOVERY_HYPOTHESES: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -217,3 +217,38 @@ def recovery_increment(rec, rate, work_ref, rho, work, reached, load, error, the
             return rho  # equal: nothing per movement
         dose = min(dose, rec[R_CAP])
     return rho + min(rate * dose, 1.0) * (1.0 - rho)
+
+
+def parse_recovery(text: str | None) -> RecoveryModel:
+    """``--recovery NAME[:KEY=VALUE,...]`` as a RecoveryModel (ParameterError, listing the
+    names or the hypothesis's parameters, when it is not one)."""
+    if text is None:
+        return RecoveryModel()
+    name, _, rest = text.partition(":")
+    name = name.strip()
+    if name not in RECOVERY_HYPOTHESES:
+        raise ParameterError(
+            f"unknown --recovery {name!r}; the recovery hypotheses are "
+            f"{', '.join(RECOVERY_HYPOTHESES)} (docs/recovery.md)"
+        )
+    allowed = RECOVERY_HYPOTHESES[name][1]
+    kwargs: dict[str, Any] = {}
+    for item in filter(None, (part.strip() for part in rest.split(","))):
+        key, eq, value = item.partition("=")
+        key = key.strip()
+        if not eq or key not in allowed:
+            raise ParameterError(
+                f"--recovery {name}: {item!r} is not KEY=VALUE with KEY one of {', '.join(allowed)}"
+            )
+        if key == "completed_only":
+            if value.strip().lower() not in ("true", "false", "1", "0", "yes", "no"):
+                raise ParameterError(f"--recovery {name}: completed_only is true or false")
+            kwargs[key] = value.strip().lower() in ("true", "1", "yes")
+        else:
+            try:
+                kwargs[key] = float(value)
+            except ValueError:
+                raise ParameterError(
+                    f"--recovery {name}: {key} must be a number, got {value.strip()!r}"
+                ) from None
+    return RecoveryModel(name=name, **kwargs)

@@ -34,7 +34,7 @@ import numpy as np
 import asneeded
 from asneeded._validation import ParameterError
 from asneeded.control.base import TrialSpec
-from asneeded.control.pehlivan_aan import AANController, AANParams
+from asneeded.control.pehlivan_aan import AANController
 from asneeded.control.subject_triggered import T_ST as ST_T_ST
 from asneeded.control.subject_triggered import T_TRIG as ST_TRIG
 from asneeded.control.subject_triggered import TAU as ST_TAU
@@ -211,7 +211,7 @@ class _Batch:
         self.rom = (params.rom_min_rad.copy(), params.rom_max_rad.copy())
         if cfg.controller == "aan":
             ctrl: AANController | STController = AANController(
-                AANParams.for_dof(dof, theta_max_nm=info.torque_limit_nm / 2.5), n, *self.rom
+                cfg.aan_tuning.params(dof, theta_max_nm=info.torque_limit_nm / 2.5), n, *self.rom
             )
         else:
             ctrl = STController(STParams.for_device(info.torque_limit_nm), n)

@@ -34,7 +34,7 @@ import numpy as np
 import asneeded
 from asneeded._validation import ParameterError
 from asneeded.control.base import Observation, TrialSpec
-from asneeded.control.pehlivan_aan import AANController, AANParams
+from asneeded.control.pehlivan_aan import AANController, AANParams, AANTuning
 from asneeded.control.subject_triggered import T_ST as ST_T_ST
 from asneeded.control.subject_triggered import T_TRIG as ST_TRIG
 from asneeded.control.subject_triggered import TAU as ST_TAU
@@ -128,6 +128,9 @@ class TherapyConfig:
             session's training rests the plan's pause between repetitions, not
             ``protocol.inter_trial_s`` (which the calibration and evaluation blocks and the AAN
             keep).
+        aan_tuning: how the AAN departs from Table 2 in every DOF (r* scale, ΔK_D,max as a
+            share of K_D,in; :class:`~asneeded.control.pehlivan_aan.AANTuning`; default the
+            paper's).
     """
 
     controller: str = "aan"
@@ -141,8 +144,13 @@ class TherapyConfig:
     watchdog_timeout_s: float = 0.05
     recovery: RecoveryModel = field(default_factory=RecoveryModel)
     st_rules: STTherapistRules = field(default_factory=STTherapistRules)
+    aan_tuning: AANTuning = field(default_factory=AANTuning)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.aan_tuning, AANTuning):
+            raise ParameterError(
+                f"aan_tuning must be AANTuning, got {type(self.aan_tuning).__name__}"
+            )
         if not isinstance(self.st_rules, STTherapistRules):
             raise ParameterError(
                 f"st_rules must be STTherapistRules, got {type(self.st_rules).__name__}"
@@ -266,7 +274,7 @@ class _Dof:
             self.controller: AANController | STController = AANController(
                 # the feedforward, a sum of overlapping RBFs (at most about 2.5 amplitudes for
                 # the default widths), stays within the actuator's limit
-                AANParams.for_dof(dof, theta_max_nm=info.torque_limit_nm / 2.5),
+                cfg.aan_tuning.params(dof, theta_max_nm=info.torque_limit_nm / 2.5),
                 1,
                 *self.rom,
             )

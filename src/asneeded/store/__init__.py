@@ -43,6 +43,7 @@ from asneeded.store.records import (
     SessionDetail,
     SessionInfo,
     SessionStatus,
+    StudyInfo,
     TrialRecord,
     VirtualTrialInfo,
 )
@@ -73,6 +74,7 @@ __all__ = [
     "StoreError",
     "StoreLockedError",
     "StoreReadOnlyError",
+    "StudyInfo",
     "TrialRecord",
     "VirtualTrialInfo",
     "is_valid_code",

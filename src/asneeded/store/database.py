@@ -249,7 +249,13 @@ def _migrate_2_to_3(conn: Connection) -> None:
     Base.metadata.tables["virtual_trials"].create(conn)
 
 
-_MIGRATIONS = {1: _migrate_1_to_2, 2: _migrate_2_to_3}
+def _migrate_3_to_4(conn: Connection) -> None:
+    """Version 4: the ``studies`` and ``study_results`` tables."""
+    Base.metadata.tables["studies"].create(conn)
+    Base.metadata.tables["study_results"].create(conn)
+
+
+_MIGRATIONS = {1: _migrate_1_to_2, 2: _migrate_2_to_3, 3: _migrate_3_to_4}
 """version -> the migration from it to the next version."""
 
 

@@ -195,6 +195,20 @@ class VirtualTrialInfo:
     definition: dict[str, Any]
 
 
+@dataclass(frozen=True)
+class StudyInfo:
+    """A study of many tasks (``study.scale``): ``spec`` is its JSON specification, ``done``
+    how many of its tasks have a stored result."""
+
+    id: int
+    kind: str
+    status: Literal["running", "stopped", "completed", "failed"]
+    created_at: datetime
+    updated_at: datetime
+    spec: dict[str, Any]
+    done: int
+
+
 @dataclass(frozen=True, slots=True)
 class NewTrial:
     """A trial (movement) to record with :meth:`Store.record_session`: as :meth:`record_trial`

@@ -26,7 +26,7 @@ from sqlalchemy import (
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 from sqlalchemy.types import TypeDecorator
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 """Version of the tables below; bump it (and add a migration in ``store.py``) whenever they change.
 
 - 1: meta, patients, sessions, trials, events.
@@ -35,11 +35,14 @@ SCHEMA_VERSION = 3
   ``Store.check(repair=True)``); the ``leases`` table (which process records a patient now).
 - 3: the ``virtual_trials`` table (a virtual clinical trial: its design, status and definition;
   its patients carry the trial's id and their group in their attributes).
+- 4: the ``studies`` and ``study_results`` tables (a study of many replications, e.g. a power
+  analysis or a parameter sweep: its specification, status, and one result per task).
 """
 
 SCHEMA_VERSION_KEY = "schema_version"
 SESSION_STATUSES = ("running", "completed", "aborted")
 TRIAL_STATUSES = ("running", "completed")
+STUDY_STATUSES = ("running", "stopped", "completed", "failed")
 
 # Named constraints, so that later migrations (e.g. Alembic) can refer to them on every backend.
 _NAMING = {
@@ -185,3 +188,36 @@ class VirtualTrialRow(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime())
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime())
     definition: Mapped[dict[str, Any]] = mapped_column(_JSON)
+
+
+class StudyRow(Base):
+    """A study of many tasks (replications of trials, points of a sweep): what kind it is, its
+    specification (JSON, codes only) and whether it ran to its end."""
+
+    __tablename__ = "studies"
+    __table_args__ = (
+        CheckConstraint("status IN ('running', 'stopped', 'completed', 'failed')", name="status"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    kind: Mapped[str] = mapped_column(String(32))
+    status: Mapped[str] = mapped_column(String(16))
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    spec: Mapped[dict[str, Any]] = mapped_column(_JSON)
+
+
+class StudyResultRow(Base):
+    """One task's result of a study, stored once: the (study, key) pair is unique, so a task that
+    ran twice (its worker died after it finished) cannot be stored twice. ``trial_id`` names the
+    virtual trial whose sessions were kept with it, if any (stored in the same transaction)."""
+
+    __tablename__ = "study_results"
+    __table_args__ = (UniqueConstraint("study_id", "key"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id"), index=True)
+    key: Mapped[str] = mapped_column(String(64))
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    trial_id: Mapped[int | None] = mapped_column(ForeignKey("virtual_trials.id"), nullable=True)
+    result: Mapped[dict[str, Any]] = mapped_column(_JSON)

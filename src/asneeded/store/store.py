@@ -33,6 +33,7 @@ from sqlalchemy import Engine, create_engine, delete, func, insert, select, upda
 from sqlalchemy.exc import ArgumentError, NoSuchModuleError
 from sqlalchemy.orm import Session, sessionmaker
 
+from asneeded.store import bundles as _bundles
 from asneeded.store import leases as _leases
 from asneeded.store.codes import next_code, validate_code
 from asneeded.store.database import (
@@ -66,6 +67,7 @@ from asneeded.store.records import (
     SessionDetail,
     SessionInfo,
     SessionStatus,
+    StudyInfo,
     TrialRecord,
     VirtualTrialInfo,
 )
@@ -74,6 +76,8 @@ from asneeded.store.schema import (
     LeaseRow,
     PatientRow,
     SessionRow,
+    StudyResultRow,
+    StudyRow,
     TrialRow,
     VirtualTrialRow,
 )
@@ -916,6 +920,113 @@ class Store:
             rows = s.scalars(select(VirtualTrialRow).order_by(VirtualTrialRow.id))
             return [_trial_info(r) for r in rows]
 
+    # -- studies (many tasks: replications, sweep points) --------------------------------
+
+    def create_study(self, kind: str, spec: Mapping[str, Any]) -> int:
+        """Store a new study ("running") of ``kind`` with its JSON ``spec``; return its id."""
+        kind = _label("kind", kind, 32)
+        checked = cast(dict[str, Any], check_payload("spec", spec, identifiers=True))
+        with self._transaction(write=True) as s:
+            now = _now()
+            row = StudyRow(kind=kind, status="running", created_at=now, updated_at=now,
+                           spec=checked)  # fmt: skip
+            s.add(row)
+            s.flush()
+            return int(row.id)
+
+    def update_study(
+        self, study_id: int, status: Literal["running", "stopped", "completed", "failed"]
+    ) -> None:
+        """Set a study's status."""
+        study_id = _whole("study_id", study_id)
+        if status not in ("running", "stopped", "completed", "failed"):
+            raise StoreError('a study is "running", "stopped", "completed" or "failed"')
+        with self._transaction(write=True) as s:
+            row = s.get(StudyRow, study_id)
+            if row is None:
+                raise StoreError(f"no study {study_id} in {self._where}")
+            row.status = status
+            row.updated_at = _now()
+
+    def get_study(self, study_id: int) -> StudyInfo:
+        """The study with this id; StoreError when there is none."""
+        study_id = _whole("study_id", study_id)
+        with self._transaction() as s:
+            row = s.get(StudyRow, study_id)
+            if row is None:
+                raise StoreError(f"no study {study_id} in {self._where}")
+            return _study_info(s, row)
+
+    def list_studies(self) -> list[StudyInfo]:
+        """Every study, oldest first."""
+        with self._transaction() as s:
+            rows = s.scalars(select(StudyRow).order_by(StudyRow.id)).all()
+            return [_study_info(s, r) for r in rows]
+
+    def study_results(self, study_id: int) -> dict[str, dict[str, Any]]:
+        """The stored results of a study's tasks: task key -> result (with ``trial_id``, the
+        virtual trial kept with it, or None)."""
+        study_id = _whole("study_id", study_id)
+        with self._transaction() as s:
+            rows = s.execute(
+                select(StudyResultRow.key, StudyResultRow.result, StudyResultRow.trial_id)
+                .where(StudyResultRow.study_id == study_id)
+                .order_by(StudyResultRow.key)
+            ).all()
+            return {k: {**copy.deepcopy(r), "trial_id": t} for k, r, t in rows}
+
+    def record_study_result(
+        self,
+        study_id: int,
+        key: str,
+        result: Mapping[str, Any],
+        bundle: Mapping[str, Any] | None = None,
+    ) -> bool:
+        """Store one task's ``result`` (JSON) under ``key``, and the trial ``bundle`` of its
+        sessions if given (:mod:`asneeded.store.bundles`), in one transaction. A key already
+        stored is left as it is (a task that ran twice is stored once): returns whether this
+        call stored it."""
+        study_id = _whole("study_id", study_id)
+        key = _label("key", key, 64)
+        checked = cast(dict[str, Any], check_payload("result", result, identifiers=True))
+        written: list[Path] = []
+        try:
+            with self._transaction(write=True) as s:
+                if s.get(StudyRow, study_id, with_for_update=True) is None:
+                    raise StoreError(f"no study {study_id} in {self._where}")
+                have = s.scalar(
+                    select(StudyResultRow.id).where(
+                        StudyResultRow.study_id == study_id, StudyResultRow.key == key
+                    )
+                )
+                if have is not None:
+                    return False
+                now = _now()
+                trial_id = None
+                if bundle is not None:
+                    trial_id = _bundles.import_trial(s, self._ticks_dir, dict(bundle), now,
+                                                     written)  # fmt: skip
+                s.add(StudyResultRow(study_id=study_id, key=key, created_at=now,
+                                     trial_id=trial_id, result=checked))  # fmt: skip
+                row = s.get(StudyRow, study_id)
+                assert row is not None
+                row.updated_at = now
+        except BaseException as exc:
+            uncommitted = not isinstance(exc, StoreDatabaseError) or isinstance(
+                exc, StoreConflictError | StoreReadOnlyError | StoreLockedError
+            )
+            if uncommitted:
+                for path in written:
+                    self._remove_quietly(path)
+            raise
+        return True
+
+    def export_trial(self, trial_id: int) -> dict[str, Any]:
+        """Virtual trial ``trial_id`` whole, as a bundle for :meth:`record_study_result`."""
+        trial_id = _whole("trial_id", trial_id)
+        with self._transaction() as s:
+            return _bundles.export_trial(s, self._ticks_dir, trial_id)
+
     def open_journal(
         self, session_id: int, index: int, *, dof: str, kind: str, started_s: float
     ) -> TrialJournal:
@@ -1481,6 +1592,21 @@ def _trial_info(row: VirtualTrialRow) -> VirtualTrialInfo:
         created_at=row.created_at,
         updated_at=row.updated_at,
         definition=copy.deepcopy(row.definition or {}),
+    )
+
+
+def _study_info(s: Session, row: StudyRow) -> StudyInfo:
+    done = s.scalar(
+        select(func.count()).select_from(StudyResultRow).where(StudyResultRow.study_id == row.id)
+    )
+    return StudyInfo(
+        id=int(row.id),
+        kind=row.kind,
+        status=cast(Literal["running", "stopped", "completed", "failed"], row.status),
+        created_at=row.created_at,
+        updated_at=row.updated_at,
+        spec=copy.deepcopy(row.spec or {}),
+        done=int(done or 0),
     )
 
 

@@ -61,6 +61,9 @@ DEFAULT_P_BEST = 0.8
 """Probability of the minimizing group (not given in the paper; a common choice)."""
 
 ENUMERATION_LIMIT = 2_000_000
+#: Random assignments that rank a trial's balance when there are more than ENUMERATION_LIMIT
+#: (seed 0: the same trial, the same percentile; its standard error is below 0.12 points).
+BALANCE_SAMPLES = 200_000
 """Most assignments ``balance_percentile`` enumerates; beyond it, pass ``n_samples``."""
 
 _CHUNK = 65_536
@@ -698,9 +701,13 @@ def assignment_balance(groups: Sequence[str] | pd.Series, age_y: Any, arat: Any)
     percentile = math.nan
     if a.any() and b.any():
         frame = pd.DataFrame({"age_y": age, "arat": score})
+        sampled: dict[str, Any] = {}
+        if math.comb(n, int(a.sum())) > ENUMERATION_LIMIT:  # from about 24 participants on
+            sampled = {"n_samples": BALANCE_SAMPLES, "seed": 0}
         percentile = balance_percentile(
-            list(labels), frame, ["age_y", "arat"], groups=("AAN", "ST"), score="means"
-        )
+            list(labels), frame, ["age_y", "arat"], groups=("AAN", "ST"), score="means",
+            **sampled,
+        )  # fmt: skip
     return Balance(
         n_aan=int(a.sum()),
         n_st=int(b.sum()),

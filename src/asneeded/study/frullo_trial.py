@@ -38,8 +38,10 @@ from typing import Any
 import numpy as np
 
 from asneeded._validation import ParameterError
+from asneeded.control.pehlivan_aan import AANTuning
+from asneeded.control.subject_triggered import STTherapistRules
 from asneeded.models.joint_patient import DOFS, JointPatientParams, JointPatientState
-from asneeded.models.population import draw_cohort, get_population
+from asneeded.models.population import Entry, Population, draw_cohort, get_population
 from asneeded.models.recovery import RecoveryModel
 from asneeded.session.cohort_session import (
     CohortPatient,
@@ -97,6 +99,10 @@ class TrialDesign:
         late_share: how late, as a share of the session's minutes, uniform in this range
             (chosen: the paper gives no durations; 0.05-0.25 of 90 min is 4.5 to 22.5 min; the
             lost minutes come off the session's budget).
+        aan_tuning: the AAN group's controller relative to Table 2 (r* scale, ΔK_D,max share).
+        st_rules: the ST therapist's rules (the F_th policy and its times).
+        population_overrides: numbers of the population's table replaced for this trial (its
+            scalar entries, e.g. ``arat_mean``; ``asneeded population show`` lists them).
     """
 
     design: str = "frullo"
@@ -112,6 +118,9 @@ class TrialDesign:
     missed_visit_probability: float = 4 / 42
     late_probability: float = 12 / 140
     late_share: tuple[float, float] = (0.05, 0.25)
+    aan_tuning: AANTuning = field(default_factory=AANTuning)
+    st_rules: STTherapistRules = field(default_factory=STTherapistRules)
+    population_overrides: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.design not in DESIGNS:
@@ -150,12 +159,34 @@ class TrialDesign:
             )
         if not isinstance(self.recovery, RecoveryModel):
             raise ParameterError("recovery must be a RecoveryModel")
+        if not isinstance(self.aan_tuning, AANTuning):
+            raise ParameterError("aan_tuning must be an AANTuning")
+        if not isinstance(self.st_rules, STTherapistRules):
+            raise ParameterError("st_rules must be STTherapistRules")
+        table = get_population(self.population).table
+        for key, value in dict(self.population_overrides).items():
+            entry = table.get(key)
+            if entry is None or isinstance(entry.value, dict | tuple | list | str):
+                scalars = [k for k, e in table.items() if isinstance(e.value, int | float)]
+                raise ParameterError(
+                    f"population_overrides: {key!r} is not a number of population "
+                    f"{self.population}; its numbers are {', '.join(scalars)}"
+                )
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int | float)
+                or not (math.isfinite(value))
+            ):
+                raise ParameterError(f"population_overrides: {key} must be a number, got {value!r}")
 
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
         out["dofs"] = list(self.dofs)
         out["late_share"] = list(self.late_share)
         out["recovery"] = self.recovery.to_dict()
+        out["aan_tuning"] = self.aan_tuning.to_dict()
+        out["st_rules"] = self.st_rules.to_dict()
+        out["population_overrides"] = {k: float(v) for k, v in self.population_overrides.items()}
         return out
 
     @classmethod
@@ -164,7 +195,21 @@ class TrialDesign:
         d["dofs"] = tuple(d["dofs"])
         d["late_share"] = tuple(d["late_share"])
         d["recovery"] = RecoveryModel.from_dict(d["recovery"])
+        d["aan_tuning"] = AANTuning(**d.get("aan_tuning", {}))  # absent: stored before v0.2
+        d["st_rules"] = STTherapistRules(**d.get("st_rules", {}))
+        d["population_overrides"] = dict(d.get("population_overrides", {}))
         return cls(**d)
+
+    def cohort_population(self) -> Population:
+        """The population the cohort is drawn from, with :attr:`population_overrides`."""
+        pop = get_population(self.population)
+        if not self.population_overrides:
+            return pop
+        table = dict(pop.table)
+        for key, value in self.population_overrides.items():
+            table[key] = Entry(float(value), "overridden for this trial")
+        return Population(pop.name, pop.summary + " (overridden: "
+                          + ", ".join(sorted(self.population_overrides)) + ")", table)  # fmt: skip
 
     def protocol(self) -> ProtocolParams:
         return ProtocolParams(session_minutes=self.minutes)
@@ -172,7 +217,8 @@ class TrialDesign:
     def therapy(self, controller: str) -> TherapyConfig:
         return TherapyConfig(
             controller=controller, dofs=self.dofs, protocol=self.protocol(),
-            record_ticks=False, recovery=self.recovery,
+            record_ticks=False, recovery=self.recovery, st_rules=self.st_rules,
+            aan_tuning=self.aan_tuning,
         )  # fmt: skip
 
 
@@ -194,7 +240,7 @@ def _plan(design: TrialDesign, trial_id: int) -> dict[str, Any]:
     from asneeded.models.clinical import latent_state, measure
     from asneeded.study.assignment import frullo_assignment
 
-    cohort = draw_cohort(design.population, n=design.patients, seed=design.seed)
+    cohort = draw_cohort(design.cohort_population(), n=design.patients, seed=design.seed)
     codes = trial_codes(trial_id, cohort.n)
     base = latent_state(cohort)
     arat = []
@@ -270,7 +316,7 @@ def _enrol(store: Store, definition: dict[str, Any], design: TrialDesign) -> Non
     from asneeded.analysis.outcomes import load_outcomes, record_outcomes
     from asneeded.models.clinical import latent_state, measure
 
-    cohort = draw_cohort(design.population, n=design.patients, seed=design.seed)
+    cohort = draw_cohort(design.cohort_population(), n=design.patients, seed=design.seed)
     base = latent_state(cohort)
     known = {p.code for p in store.list_patients()}
     for entry, p in zip(definition["patients"], cohort.patients, strict=True):
@@ -486,7 +532,7 @@ def _visits(store: Store, definition: dict[str, Any], design: TrialDesign) -> No
     from asneeded.analysis.outcomes import load_outcomes, record_outcomes
     from asneeded.models.clinical import latent_state, latent_state_after, measure
 
-    cohort = draw_cohort(design.population, n=design.patients, seed=design.seed)
+    cohort = draw_cohort(design.cohort_population(), n=design.patients, seed=design.seed)
     base_all = latent_state(cohort)
     for entry in definition["patients"]:
         if entry["status"] != "completed":

@@ -44,6 +44,7 @@ from asneeded.apps.cli import (
     report,
     session,
     store,
+    studies,
     study,
     trial,
 )
@@ -82,6 +83,7 @@ app.add_typer(study.study_app, name="study")
 app.add_typer(population.population_app, name="population")
 app.add_typer(store.store_app, name="store")
 app.add_typer(trial.trial_app, name="trial")
+app.command("sweep")(studies.sweep_command)
 app.command("emulate")(emulate.emulate)
 app.command("console")(console_cli.run_console)
 

@@ -24,6 +24,7 @@ from asneeded.apps.cli.paths import output_folder
 from asneeded.models.delgado_subjects import subject_names
 from asneeded.models.joint_presets import preset_names
 from asneeded.models.recovery import RECOVERY_HYPOTHESES, RecoveryModel
+from asneeded.models.recovery import parse_recovery as _parse_recovery
 from asneeded.session.errors import SessionAbortedError, StopRequest
 from asneeded.session.protocols import DOFS, MAX_SESSION_MINUTES, ProtocolParams
 from asneeded.session.therapy import MAX_SEED, SessionReport, TherapyConfig, run_programme
@@ -261,38 +262,9 @@ def _say_aborted(db: Store, exc: SessionAbortedError, got: list[str]) -> int:
 
 
 def parse_recovery(text: str | None) -> RecoveryModel:
-    """``--recovery NAME[:KEY=VALUE,...]`` as a RecoveryModel (ParameterError, listing the
-    names or the hypothesis's parameters, when it is not one)."""
-    if text is None:
-        return RecoveryModel()
-    name, _, rest = text.partition(":")
-    name = name.strip()
-    if name not in RECOVERY_HYPOTHESES:
-        raise ParameterError(
-            f"unknown --recovery {name!r}; the recovery hypotheses are "
-            f"{', '.join(RECOVERY_HYPOTHESES)} (docs/recovery.md)"
-        )
-    allowed = RECOVERY_HYPOTHESES[name][1]
-    kwargs: dict[str, Any] = {}
-    for item in filter(None, (part.strip() for part in rest.split(","))):
-        key, eq, value = item.partition("=")
-        key = key.strip()
-        if not eq or key not in allowed:
-            raise ParameterError(
-                f"--recovery {name}: {item!r} is not KEY=VALUE with KEY one of {', '.join(allowed)}"
-            )
-        if key == "completed_only":
-            if value.strip().lower() not in ("true", "false", "1", "0", "yes", "no"):
-                raise ParameterError(f"--recovery {name}: completed_only is true or false")
-            kwargs[key] = value.strip().lower() in ("true", "1", "yes")
-        else:
-            try:
-                kwargs[key] = float(value)
-            except ValueError:
-                raise ParameterError(
-                    f"--recovery {name}: {key} must be a number, got {value.strip()!r}"
-                ) from None
-    return RecoveryModel(name=name, **kwargs)
+    """``--recovery NAME[:KEY=VALUE,...]`` as a RecoveryModel
+    (:func:`asneeded.models.recovery.parse_recovery`)."""
+    return _parse_recovery(text)
 
 
 def mahi_config(

@@ -27,6 +27,7 @@ from rich.table import Table
 from rich.text import Text
 
 from asneeded._validation import ParameterError
+from asneeded.apps.cli import studies
 from asneeded.apps.cli.options import seed_option
 from asneeded.apps.cli.paths import input_file
 from asneeded.study.assignment import (
@@ -38,7 +39,10 @@ from asneeded.study.assignment import (
     minimize_assign,
 )
 
-study_app = typer.Typer(help="Study design: group assignment.", no_args_is_help=True)
+study_app = typer.Typer(
+    help="Study design and studies: group assignment; the stored power analyses and sweeps.",
+    no_args_is_help=True,
+)
 console = Console()
 
 MC_SAMPLES = 200_000
@@ -171,3 +175,9 @@ def assign(
             f"imbalance {score:g}; better than {rank:.0f} % of {how} with these group sizes",
             markup=False,
         )
+
+
+# Studies of many replications (power analyses, sweeps): apps/cli/studies.py.
+study_app.command("list")(studies.study_list)
+study_app.command("show")(studies.study_show)
+study_app.command("resume")(studies.study_resume)

@@ -26,6 +26,7 @@ from rich.table import Table
 from asneeded.apps.cli.options import id_argument, seed_option
 from asneeded.apps.cli.paths import output_folder
 from asneeded.apps.cli.session import Dof, open_store, parse_recovery
+from asneeded.apps.cli.trial_plan import plan_command
 from asneeded.models.population import population_names
 from asneeded.session.errors import StopRequest
 from asneeded.store import Store
@@ -133,6 +134,9 @@ def _print_trial(db: Store, trial_id: int) -> None:
         f"{rec.get('says', '')}",
         highlight=False,
     )
+
+
+trial_app.command("plan")(plan_command)
 
 
 @trial_app.command("run")
@@ -304,3 +308,72 @@ def null_check_cmd(
         )  # fmt: skip
     console.print(t)
     console.print(f"{time.monotonic() - started:.0f} s of wall time", highlight=False)
+
+
+def _sizes(text: str) -> list[int]:
+    from asneeded._validation import ParameterError
+
+    try:
+        sizes = [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise ParameterError(
+            f"--patients-per-group takes whole numbers separated by commas (e.g. 8,16,32), got "
+            f"{text!r}"
+        ) from None
+    return sizes
+
+
+@trial_app.command("power")
+def power_cmd(
+    patients_per_group: str = typer.Option(
+        "8,16,32", "--patients-per-group", metavar="N,N,...",
+        help="Cohort sizes: patients enrolled per group (2 to 100 each).",
+    ),
+    replications: int = typer.Option(100, min=1, max=100_000, help="Trials per cohort size."),
+    recovery: str | None = typer.Option(
+        None, "--recovery", metavar="NAME[:KEY=VALUE,...]",
+        help="Recovery hypothesis (default work; equal: the type-I error rate).",
+    ),
+    population: str = typer.Option(
+        "frullo-isci", help=f"Virtual population ({', '.join(population_names())})."
+    ),
+    sessions: int = typer.Option(4, min=1, max=100, help="Therapy sessions per patient."),
+    minutes: float = typer.Option(10.0, help="Each session's budget, minutes (10-240)."),
+    dof: Dof = typer.Option(Dof.elbow, help="Which DOF to train, or all four."),
+    seed: int = seed_option("Seed of the first replication (the next ones count up)."),
+    keep_sessions: bool = typer.Option(
+        False, "--keep-sessions", help="Store every replication's sessions too (about 20 MB each "
+        "with the evaluation movements' ticks)."
+    ),
+    scheduler: str | None = typer.Option(None, "--scheduler", metavar="ADDRESS",
+                                         help="Address of an existing Dask scheduler "
+                                         "(tcp://HOST:PORT); default: a local cluster."),
+    workers: int | None = typer.Option(None, "--workers", min=0, max=512,
+                                       help="Worker processes of the local cluster (default: "
+                                       "the cores; 0: in this process, no Dask)."),
+    store: str | None = typer.Option(None, help=_STORE_HELP),
+    out: Path | None = typer.Option(None, "--out", help="Write power.csv, replications.csv and "
+                                    "power.png into this folder."),
+) -> None:  # fmt: skip
+    """Simulated power of the trial for several cohort sizes (under --recovery equal: its type-I
+    error rate): replications of a reduced design by default (4 sessions of 10 min, elbow),
+    each outcome's share of p < 0.05 with its exact 95 % CI (docs/scale.md)."""
+    from asneeded.apps.cli.studies import print_outputs, run_study
+    from asneeded.models.joint_patient import DOFS
+    from asneeded.study.frullo_trial import TrialDesign
+    from asneeded.study.power import power_spec
+    from asneeded.study.studies import start_study
+
+    if out is not None:
+        out = output_folder(out, "--out")
+    dofs = DOFS if dof == Dof.all else (dof.value,)
+    base = TrialDesign(
+        population=population, sessions=sessions, minutes=minutes, dofs=tuple(dofs),
+        recovery=parse_recovery(recovery), patients=8, first_st=2, seed=seed,
+    )  # fmt: skip
+    spec = power_spec(base, _sizes(patients_per_group), replications, first_seed=seed,
+                      keep_sessions=keep_sessions)  # fmt: skip
+    with open_store(store) as db:
+        study_id = start_study(db, "power", spec)
+        run_study(db, study_id, scheduler, workers, store)
+        print_outputs(db, study_id, out)
