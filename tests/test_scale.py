@@ -214,3 +214,31 @@ def test_a_study_stopped_by_a_signal_resumes_where_it_stopped(reference, tmp_pat
     assert _results(db, 1) == _results(*reference)  # as if it had never stopped
     r = run_cli("study", "resume", "1", "--store", str(db), env=_env())
     assert r.returncode == 0 and "nothing to do" in r.stdout
+
+
+def test_ctrl_c_at_the_terminal_stops_a_local_cluster_study_without_a_traceback(tmp_path):
+    """Ctrl-C reaches every process of the terminal's group, the workers too: they ignore it,
+    the client stops the study (exit 130) and says how to continue."""
+    db = tmp_path / "ctrl-c.db"
+    proc = subprocess.Popen(
+        [str(Path(sys.executable).with_name("asneeded")), "trial", "power",
+         "--patients-per-group", "2", "--replications", "12", "--sessions", "2",
+         "--workers", "2", "--store", str(db)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(),
+        start_new_session=True,
+    )  # fmt: skip
+
+    def one_stored() -> bool:
+        try:
+            with Store(db, create=False) as store:
+                return any(s.done >= 1 for s in store.list_studies())
+        except Exception:
+            return False
+
+    _wait_for(one_stored, 180, "the first stored task")
+    os.killpg(proc.pid, signal.SIGINT)  # as the terminal does
+    _, errs = proc.communicate(timeout=120)
+    assert proc.returncode == 130, errs
+    assert "Traceback" not in errs and "asneeded study resume 1" in errs
+    with Store(db, create=False) as store:
+        assert store.get_study(1).status == "stopped"

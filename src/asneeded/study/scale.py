@@ -26,11 +26,14 @@ import contextlib
 import importlib.util
 import logging
 import os
+import signal
 import threading
 import time
 import uuid
 from collections.abc import Callable, Mapping
 from typing import Any
+
+from distributed.diagnostics.plugin import WorkerPlugin
 
 from asneeded._validation import ParameterError
 from asneeded.session.errors import SessionAbortedError, StopRequest, stopped
@@ -61,6 +64,33 @@ def _warm_up() -> int:
     tiny = TrialDesign(patients=2, sessions=1, minutes=10.0, dofs=("elbow",), first_st=1)
     run_replication(tiny.to_dict())
     return os.getpid()
+
+
+class _IgnoreSigint(WorkerPlugin):
+    """A worker plugin: the local cluster's workers ignore SIGINT. Ctrl-C at a terminal reaches
+    every process of its group; the client handles it (it stops the study and closes the cluster)
+    and a worker must not die of it with a traceback on the operator's terminal. Applied by Dask
+    to every worker, also to one a nanny restarts after a crash."""
+
+    name = "asneeded-ignore-sigint"
+
+    def setup(self, worker: Any) -> None:
+        with contextlib.suppress(ValueError):  # only the main thread may set it
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Any:
+    """SIGINT ignored while the local cluster spawns its workers: an ignored signal stays ignored
+    across exec, and Python keeps it so, so a worker is safe from Ctrl-C from its first line."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 class Executor:
@@ -99,13 +129,15 @@ class Executor:
         logging.getLogger("distributed").setLevel(logging.ERROR)
         try:
             if self.scheduler is None:
-                self._cluster = LocalCluster(
-                    n_workers=self.workers, threads_per_worker=1, processes=True,
-                    host="127.0.0.1",
-                    dashboard_address="127.0.0.1:0" if _dashboard_available() else None,
-                    silence_logs=logging.ERROR,
-                )  # fmt: skip
+                with _sigint_ignored():
+                    self._cluster = LocalCluster(
+                        n_workers=self.workers, threads_per_worker=1, processes=True,
+                        host="127.0.0.1",
+                        dashboard_address="127.0.0.1:0",  # a free port: never a clash warning
+                        silence_logs=logging.ERROR,
+                    )  # fmt: skip
                 self._client = Client(self._cluster)
+                self._client.register_plugin(_IgnoreSigint())
             else:
                 self._client = Client(self.scheduler, timeout="10s")
         except (OSError, TimeoutError) as exc:
