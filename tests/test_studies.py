@@ -268,3 +268,23 @@ def _env() -> dict[str, str]:
     env = dict(os.environ)
     env.pop("ASNEEDED_DEBUG", None)
     return env
+
+
+def test_a_scheduler_that_is_not_there_is_reported_and_the_study_kept_as_failed(tmp_path):
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # closed again: nothing listens there
+    db = tmp_path / "s.db"
+    base = ["trial", "power", "--patients-per-group", "2", "--replications", "1", "--store",
+            str(db)]  # fmt: skip
+    r = run_cli(*base, "--scheduler", "nonsense", env=_env())
+    assert r.returncode == 2 and "tcp://" in r.stderr and "Traceback" not in r.stderr
+    assert not db.exists()  # refused before anything was stored
+    r = run_cli(*base, "--scheduler", f"tcp://127.0.0.1:{port}", env=_env())
+    assert r.returncode == 1, r.stderr
+    assert "cannot reach the Dask scheduler" in r.stderr and "Traceback" not in r.stderr
+    assert "asneeded study resume 1" in r.stderr
+    with Store(db, create=False) as store:
+        assert store.get_study(1).status == "failed"

@@ -13,7 +13,7 @@ from __future__ import annotations
 import signal
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 from rich.console import Console
@@ -24,6 +24,9 @@ from asneeded.apps.cli.options import id_argument
 from asneeded.apps.cli.session import open_store
 from asneeded.session.errors import SessionAbortedError, StopRequest
 from asneeded.store import Store
+
+if TYPE_CHECKING:
+    from asneeded.study.scale import Executor
 
 console = Console()
 err = Console(stderr=True)
@@ -48,17 +51,16 @@ def _resume_hint(study_id: int, store: str | None) -> str:
     return f"asneeded study resume {study_id}" + (f" --store {store}" if store else "")
 
 
-def run_study(
-    db: Store, study_id: int, scheduler: str | None, workers: int | None, store: str | None
-) -> None:
-    """Run (or continue) a study under a progress bar; signals stop it (exit 128 + signal)."""
+def run_study(db: Store, study_id: int, executor: Executor, store: str | None) -> None:
+    """Run (or continue) a study on ``executor`` (made, and so checked, before the study was
+    stored) under a progress bar; signals stop it (exit 128 + signal)."""
     from asneeded.apps.cli.trial import _stop_on_signals
-    from asneeded.study.scale import Executor, StudyError
+    from asneeded.study.scale import StudyError
     from asneeded.study.studies import continue_study
 
     stop, got = StopRequest(), []
     started = time.monotonic()
-    executor = Executor(scheduler=scheduler, workers=workers)
+    scheduler = executor.scheduler
     try:
         with _stop_on_signals(stop, got), executor:
             where = scheduler or f"a local cluster of {executor.workers} workers"
@@ -89,6 +91,8 @@ def run_study(
         code = int(signal.Signals[got[0]]) if got else int(signal.SIGINT)
         raise typer.Exit(128 + code) from None
     except StudyError as exc:
+        if db.get_study(study_id).status == "running":  # the cluster failed before any task
+            db.update_study(study_id, "failed")
         err.print(
             f"error: {exc}. The study is kept (status failed); after fixing the cause continue "
             "with: " + _resume_hint(study_id, store),
@@ -195,7 +199,9 @@ def study_resume(
         if info.status == "completed":
             console.print(f"study {study_id} is complete: nothing to do", highlight=False)
         else:
-            run_study(db, study_id, scheduler, workers, store)
+            from asneeded.study.scale import Executor
+
+            run_study(db, study_id, Executor(scheduler=scheduler, workers=workers), store)
         print_outputs(db, study_id, out)
 
 
@@ -218,8 +224,11 @@ def sweep_command(
     spec_file = input_file(spec_file, "SPEC.toml")
     if out is not None:
         out = output_folder(out, "--out")
+    from asneeded.study.scale import Executor
+
     spec = load_sweep(spec_file)
+    executor = Executor(scheduler=scheduler, workers=workers)
     with open_store(store) as db:
         study_id = start_study(db, "sweep", spec)
-        run_study(db, study_id, scheduler, workers, store)
+        run_study(db, study_id, executor, store)
         print_outputs(db, study_id, out)

@@ -362,6 +362,7 @@ def power_cmd(
     from asneeded.models.joint_patient import DOFS
     from asneeded.study.frullo_trial import TrialDesign
     from asneeded.study.power import power_spec
+    from asneeded.study.scale import Executor
     from asneeded.study.studies import start_study
 
     if out is not None:
@@ -373,7 +374,8 @@ def power_cmd(
     )  # fmt: skip
     spec = power_spec(base, _sizes(patients_per_group), replications, first_seed=seed,
                       keep_sessions=keep_sessions)  # fmt: skip
+    executor = Executor(scheduler=scheduler, workers=workers)
     with open_store(store) as db:
         study_id = start_study(db, "power", spec)
-        run_study(db, study_id, scheduler, workers, store)
+        run_study(db, study_id, executor, store)
         print_outputs(db, study_id, out)

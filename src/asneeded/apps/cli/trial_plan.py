@@ -190,13 +190,15 @@ def _simulated(
     from asneeded.apps.cli.session import open_store
     from asneeded.apps.cli.studies import run_study
     from asneeded.study.power import POWER_DESIGN, power_spec, power_table, replication_table
+    from asneeded.study.scale import Executor
     from asneeded.study.studies import start_study
 
     per_group = max(1, -(-chosen.admitted // 2))
     spec = power_spec(POWER_DESIGN, [per_group], replications)
+    executor = Executor(scheduler=scheduler, workers=workers)
     with open_store(store) as db:
         study_id = start_study(db, "power", spec)
-        run_study(db, study_id, scheduler, workers, store)
+        run_study(db, study_id, executor, store)
         results = db.study_results(study_id)
     row = power_table(results, alpha).query("outcome == 'arat_change'").iloc[0]
     reps = replication_table(results).query("outcome == 'arat_change'")
