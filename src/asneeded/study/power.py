@@ -165,9 +165,11 @@ def power_figure(table: pd.DataFrame, path: Path, title: str) -> Path:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7.5, 4.8), constrained_layout=True)
-    for outcome, part in table.groupby("outcome", sort=False):
+    groups = list(table.groupby("outcome", sort=False))
+    for i, (outcome, part) in enumerate(groups):
         part = part.sort_values("patients_per_group")
-        x = part["patients_per_group"].to_numpy(float)
+        dodge = 2.0 ** (0.04 * (i - (len(groups) - 1) / 2))  # CI bars side by side, not on top
+        x = part["patients_per_group"].to_numpy(float) * dodge
         y = part["power"].to_numpy(float)
         err = np.vstack([y - part["ci_low"].to_numpy(float), part["ci_high"].to_numpy(float) - y])
         primary = str(outcome).startswith("arat")
