@@ -50,6 +50,28 @@ def _run(workers: int, tasks: dict, folder: Path) -> tuple[float, float, dict]:
     return ready - started, batch, results
 
 
+def _plain_processes(tasks: dict, n: int) -> float:
+    """The machine's own ceiling: the batch on ``n`` plain worker processes (no Dask), timed
+    after each has warmed up as a Dask worker does."""
+    import multiprocessing as mp
+
+    from asneeded.study.scale import _warm_up
+
+    with mp.get_context("spawn").Pool(n, initializer=_warm_up) as pool:
+        pool.map(_sleep, range(n))  # every process started and warmed up
+        t0 = time.perf_counter()
+        list(pool.imap_unordered(_star, list(tasks.values())))
+        return time.perf_counter() - t0
+
+
+def _sleep(_: int) -> None:
+    time.sleep(0.5)
+
+
+def _star(args: tuple) -> dict:
+    return run_replication(*args)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--replications", type=int, default=12, help="replications in the batch")
@@ -65,6 +87,8 @@ def main() -> int:
             figures[label] = (start, batch, results)
             print(f"{label:>11}: batch {batch:7.1f} s   (start and warm-up {start:5.1f} s)",
                   flush=True)  # fmt: skip
+    t_plain = _plain_processes(tasks, 2)
+    print(f"2 plain processes (no Dask): batch {t_plain:7.1f} s", flush=True)
     ref = figures["in-process"][2]
     same = all(figures[k][2] == ref for k in figures)
     t_in, t_1, t_2 = (figures[k][1] for k in ("in-process", "1 worker", "2 workers"))
@@ -74,6 +98,8 @@ def main() -> int:
     print(f"results identical in the three modes: {'yes' if same else 'NO'}")
     print(f"2 workers vs 1 worker: {speedup:.2f}x (target >= {SPEEDUP_TARGET}x: "
           f"{'met' if ok_speed else 'MISSED'})")  # fmt: skip
+    print(f"this machine's ceiling, 2 plain processes vs this process: "
+          f"{t_in / t_plain:.2f}x (2 Dask workers reach {t_plain / t_2:.0%} of it)")  # fmt: skip
     print(f"Dask overhead, 1 worker vs in-process: {100 * overhead:+.1f} % (target <= "
           f"{100 * OVERHEAD_TARGET:.0f} %: {'met' if ok_over else 'MISSED'})")  # fmt: skip
     return 0 if (ok_speed and ok_over and same) else 1

@@ -177,8 +177,9 @@ def power_figure(table: pd.DataFrame, path: Path, title: str) -> Path:
                     alpha=1.0 if primary else 0.7, label=str(outcome))  # fmt: skip
     ax.axhline(0.05, color="grey", ls=":", lw=1)
     ax.axhline(0.9, color="grey", ls="--", lw=1)
-    ax.text(ax.get_xlim()[0], 0.9, " 90 %", va="bottom", color="grey", fontsize=8)
-    ax.text(ax.get_xlim()[0], 0.05, " 5 %", va="bottom", color="grey", fontsize=8)
+    for level in (0.9, 0.05):  # labelled at the left edge (x in axes units, y in data)
+        ax.text(0.01, level, f"{100 * level:g} %", va="bottom", color="grey", fontsize=8,
+                transform=ax.get_yaxis_transform())  # fmt: skip
     ax.set_xscale("log", base=2)
     sizes = sorted(table["patients_per_group"].unique())
     ax.set_xticks(sizes, [str(s) for s in sizes])

@@ -28,6 +28,7 @@ import math
 import shutil
 import tempfile
 import time
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -61,10 +62,12 @@ def _arat(store: Store, definition: Mapping[str, Any]) -> dict[str, Any]:
     a, s = np.asarray(change["aan"]), np.asarray(change["st"])
     both = np.concatenate([a, s])
     p_groups = p_pooled = math.nan
-    if a.size >= 2 and s.size >= 2 and np.ptp(both) > 0:
-        p_groups = float(stats.ttest_ind(a, s, equal_var=True).pvalue)
-    if both.size >= 2 and np.ptp(both) > 0:
-        p_pooled = float(stats.ttest_1samp(both, 0.0).pvalue)
+    with warnings.catch_warnings():  # scipy warns of precision loss for near-constant scores
+        warnings.simplefilter("ignore", RuntimeWarning)
+        if a.size >= 2 and s.size >= 2 and np.ptp(both) > 0:
+            p_groups = float(stats.ttest_ind(a, s, equal_var=True).pvalue)
+        if both.size >= 2 and np.ptp(both) > 0:
+            p_pooled = float(stats.ttest_1samp(both, 0.0).pvalue)
     return {
         "n_aan": int(a.size),
         "n_st": int(s.size),

@@ -129,6 +129,12 @@ class Executor:
         logging.getLogger("distributed").setLevel(logging.ERROR)
         try:
             if self.scheduler is None:
+                import dask
+
+                # one task per worker at a time (the default 1.1 sends a one-thread worker a
+                # second task while it runs the first; at a study's end one worker then held two
+                # long tasks while the other idled: 2 workers gave 1.5x instead of 1.7x)
+                dask.config.set({"distributed.scheduler.worker-saturation": 1.0})
                 with _sigint_ignored():
                     self._cluster = LocalCluster(
                         n_workers=self.workers, threads_per_worker=1, processes=True,
