@@ -325,9 +325,3 @@ def test_plan_bad_values_end_in_one_line(app, args, name):
     assert r.stderr.count("\n") == 1 and r.stderr.startswith(f"error: {name} ")
     assert "Traceback" not in r.output
     assert r.exception is None or isinstance(r.exception, SystemExit)
-
-
-def test_plan_simulate_is_not_available_yet(app):
-    r = _run(app, "--simulate")
-    assert r.exit_code == 2
-    assert r.stderr == "error: --simulate is not available yet\n"
