@@ -25,7 +25,6 @@ import numpy as np
 import pandas as pd
 
 from asneeded._validation import ParameterError
-from asneeded.models.recovery import RecoveryModel
 from asneeded.study.frullo_trial import MAX_TRIAL_PATIENTS, TrialDesign
 from asneeded.study.null_check import binomial_ci
 
@@ -191,8 +190,3 @@ def power_figure(table: pd.DataFrame, path: Path, title: str) -> Path:
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
-
-
-def default_recovery(name: str | None) -> RecoveryModel:
-    """The recovery hypothesis of a power study (the trial's default when None)."""
-    return RecoveryModel() if name is None else RecoveryModel(name=name)

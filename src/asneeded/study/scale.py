@@ -173,12 +173,6 @@ class Executor:
             return 1
         return len(self._client.scheduler_info().get("workers", {}))
 
-    def worker_pids(self) -> dict[str, int]:
-        """The process id of each worker (address -> pid); empty in this process."""
-        if self._client is None:
-            return {}
-        return dict(self._client.run(os.getpid))
-
     @property
     def dashboard_link(self) -> str | None:
         """The Dask dashboard's address, when the cluster serves one."""

@@ -59,14 +59,10 @@ def continue_study(
               stop=stop)  # fmt: skip
 
 
-def _results(store: Store, study_id: int) -> dict[str, dict[str, Any]]:
-    return {k: v for k, v in store.study_results(study_id).items()}
-
-
 def write_outputs(store: Store, study_id: int, out: Path) -> list[Path]:
     """The study's tables (CSV) and figures (PNG) from its stored results, into ``out``."""
     info = store.get_study(study_id)
-    results = _results(store, study_id)
+    results = store.study_results(study_id)
     if not results:
         raise ParameterError(f"study {study_id} has no stored result yet")
     out.mkdir(parents=True, exist_ok=True)
