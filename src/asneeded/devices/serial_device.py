@@ -59,11 +59,18 @@ Choices (documented here because the protocol leaves them to the host):
   its send time by sequence number; the first SAMPLE whose ``ack_seq`` names it gives one round
   trip (host send -> device applies -> sample back), which includes the wait for the device's
   next tick. The last 100,000 round trips and sample intervals are kept.
-- ``cursor()`` sends its frame at once; ``end_trial()`` waits ``timeout_s`` for a PATIENT reply
-  (the emulator's virtual patient) and returns None when none comes (a real device).
+- ``cursor()`` sends its frame at once; ``command(torque, cursor=rows)`` sends the CURSOR frame
+  and the command in one write (the real-time runner's tick: one system call). ``end_trial()``
+  waits ``timeout_s`` for a PATIENT reply (the emulator's virtual patient) and returns None when
+  none comes (a real device).
 - A write timeout (``write_timeout_s``: the device is not reading) is counted and reported but is
   not a disconnect; the next frame is preceded by a zero byte, so the device drops the partial
   frame and resynchronizes.
+- System calls (docs/firmware.md, "The host's real-time path"). On POSIX the reader thread waits in
+  ``poll`` on the port and pyserial's cancel pipe and reads whatever has arrived with one
+  ``read``, stamping the bytes when ``poll`` returns; a write is one ``write`` on the port's
+  non-blocking descriptor, with pyserial's timed write only for what the kernel did not take.
+  pyserial's own calls cost five system calls per received frame and two per sent one.
 """
 
 from __future__ import annotations
@@ -73,6 +80,7 @@ import errno
 import json
 import math
 import os
+import select
 import threading
 import time
 from collections import OrderedDict, deque
@@ -118,6 +126,8 @@ HELLO_RETRY_S = 0.5
 STATS_WINDOW = 100_000
 #: Command frames awaiting their first SAMPLE (for latency); older ones are forgotten.
 PENDING_COMMANDS = 4096
+#: The most bytes one read of the port takes (a SAMPLE of one DOF is 37 bytes on the wire).
+READ_CHUNK = 4096
 #: How far back the device clock's offset to the host clock is taken from (a sliding minimum), s.
 CLOCK_WINDOW_S = 5.0
 #: FAULT records kept (the count in link_stats covers all of them).
@@ -647,20 +657,24 @@ class SerialDevice:
             raise ParameterError(f"{name} must be finite, got {arr.tolist()} (nothing was sent)")
         return arr
 
-    def command(self, torque_nm: ArrayLike) -> None:
+    def command(self, torque_nm: ArrayLike, cursor: ArrayLike | None = None) -> None:
         """Motor torque per DOF, N·m, each clamped to its DOF's limit (CMD_TORQUE); on a device
         whose ``command_kind`` is "velocity", the joint speed instead (see command_velocity).
+        ``cursor``: this tick's display rows (as :meth:`cursor` takes them), sent before the
+        command in the same write.
 
         Raises ParameterError for NaN/Inf or a wrong shape; never raises for a lost link."""
         info = self._require_info()
         if info.command_kind == "velocity":
-            self.command_velocity(torque_nm)
+            self.command_velocity(torque_nm, cursor)
             return
         tau = np.clip(self._per_dof(torque_nm, "torque_nm"), -self._limits, self._limits)
-        self._send_quietly(MsgType.CMD_TORQUE, {"torque_nm": tau.tolist()})
+        before = () if cursor is None else (self._cursor_frame(cursor),)
+        self._send_quietly(MsgType.CMD_TORQUE, {"torque_nm": tau.tolist()}, before)
 
-    def command_velocity(self, velocity_rad_s: ArrayLike) -> None:
-        """Joint speed per DOF, rad/s (CMD_VELOCITY), on a device that offers it."""
+    def command_velocity(self, velocity_rad_s: ArrayLike, cursor: ArrayLike | None = None) -> None:
+        """Joint speed per DOF, rad/s (CMD_VELOCITY), on a device that offers it; ``cursor`` as
+        in :meth:`command`."""
         info = self._require_info()
         assert self._hello is not None
         if not self._hello["commands"] & COMMAND_BITS["velocity"]:
@@ -669,7 +683,8 @@ class SerialDevice:
                 f"{info.command_kind!r})"
             )
         v = self._per_dof(velocity_rad_s, "velocity_rad_s")
-        self._send_quietly(MsgType.CMD_VELOCITY, {"velocity_rad_s": v.tolist()})
+        before = () if cursor is None else (self._cursor_frame(cursor),)
+        self._send_quietly(MsgType.CMD_VELOCITY, {"velocity_rad_s": v.tolist()}, before)
 
     def stop(self) -> int | None:
         """Safe torque on every motor until the next command (CMD_STOP); its sequence number
@@ -689,6 +704,9 @@ class SerialDevice:
         """What the display shows the patient this tick (CURSOR): rows (4, n) = position,
         velocity, acceleration, mode per DOF (NaN where nothing is shown). Sent at once."""
         self._require_info()
+        self._send_quietly(*self._cursor_frame(rows))
+
+    def _cursor_frame(self, rows: ArrayLike) -> tuple[MsgType, dict[str, Any]]:
         n = len(self._dofs)
         arr = np.asarray(rows, dtype=np.float64)
         if arr.shape == (4,) and n == 1:
@@ -697,7 +715,7 @@ class SerialDevice:
             raise ParameterError(f"cursor rows must have shape (4, {n}), got {arr.shape}")
         if np.any(np.isinf(arr)):
             raise ParameterError("cursor rows must not hold Inf (NaN means: nothing shown)")
-        self._send_quietly(MsgType.CURSOR, {"rows": arr.T.tolist()})
+        return MsgType.CURSOR, {"rows": arr.T.tolist()}
 
     def begin_trial(self, target_rad: ArrayLike) -> None:
         """A movement towards ``target_rad`` (one per DOF) begins (TRIAL, begin)."""
@@ -759,18 +777,30 @@ class SerialDevice:
 
     # ------------------------------------------------------------------ writing
 
-    def _send(self, kind: MsgType, payload: dict[str, Any], *, expect_ack: bool = False) -> int:
-        """Send one frame; return its sequence number. Raise SerialDeviceError on failure."""
+    def _send(
+        self,
+        kind: MsgType,
+        payload: dict[str, Any],
+        before: tuple[tuple[MsgType, dict[str, Any]], ...] = (),
+        *,
+        expect_ack: bool = False,
+    ) -> int:
+        """Send one frame, after the frames ``before`` (kind, payload) in the same write; return
+        its sequence number. Raise SerialDeviceError on failure."""
         port = self._serial
         if port is None:
             raise SerialDeviceError(f"{self.config.port} is not open: call open() first")
         if not self._connected:
             raise SerialDeviceError(f"{self.config.port} is disconnected: {self._last_error}")
         with self._wlock:
+            t = time.monotonic()
+            frame = b""
+            for kind_before, payload_before in before:
+                frame += encode(Message(kind_before, self._tx_seq, int(t * 1e6), payload_before))
+                self._tx_seq = (self._tx_seq + 1) & 0xFFFF
             seq = self._tx_seq
             self._tx_seq = (seq + 1) & 0xFFFF
-            t = time.monotonic()
-            frame = encode(Message(kind, seq, int(t * 1e6), payload))
+            frame += encode(Message(kind, seq, int(t * 1e6), payload))
             if self._resync:
                 frame = b"\x00" + frame
             if expect_ack or kind in _COMMANDS:
@@ -783,7 +813,7 @@ class SerialDevice:
                         if len(self._sent_at) > PENDING_COMMANDS:
                             self._sent_at.popitem(last=False)
             try:
-                port.write(frame)
+                _write(port, frame)
             except serial.SerialTimeoutException as exc:
                 self._resync = True
                 msg = (
@@ -800,16 +830,21 @@ class SerialDevice:
                 raise SerialDeviceError(self._last_error or str(exc)) from exc
             self._resync = False
             self._last_tx = t
-            self._n["frames_sent"] += 1
+            self._n["frames_sent"] += 1 + len(before)
             if kind is MsgType.HEARTBEAT:
                 self._n["heartbeats_sent"] += 1
         return seq
 
-    def _send_quietly(self, kind: MsgType, payload: dict[str, Any]) -> int | None:
+    def _send_quietly(
+        self,
+        kind: MsgType,
+        payload: dict[str, Any],
+        before: tuple[tuple[MsgType, dict[str, Any]], ...] = (),
+    ) -> int | None:
         """Send for the control loop: a failure is recorded (last_error, commands_dropped), not
         raised. Returns the sequence number, or None if the frame was not sent."""
         try:
-            return self._send(kind, payload)
+            return self._send(kind, payload, before)
         except SerialDeviceError:
             with self._cond:
                 self._n["commands_dropped"] += 1
@@ -865,6 +900,42 @@ class SerialDevice:
     def _reader_loop(self) -> None:
         port = self._serial
         assert port is not None
+        fd = getattr(port, "fd", None)
+        abort = getattr(port, "pipe_abort_read_r", None)
+        if not hasattr(select, "poll") or not isinstance(fd, int) or not isinstance(abort, int):
+            self._reader_loop_pyserial(port)
+            return
+        poller = select.poll()
+        poller.register(fd, select.POLLIN | select.POLLPRI)
+        poller.register(abort, select.POLLIN)
+        timeout_ms = self.config.read_timeout_s * 1e3
+        while not self._stop_evt.is_set():
+            try:
+                ready = poller.poll(timeout_ms)
+                t = time.monotonic()  # the bytes' arrival: before the read, not after it
+                if not ready:
+                    continue
+                if any(f == abort for f, _ in ready):
+                    os.read(abort, 1000)  # cancel_read(): close() wakes the thread
+                    continue
+                data = os.read(fd, READ_CHUNK)
+            except BlockingIOError:
+                continue
+            except (OSError, ValueError, TypeError) as exc:
+                if not self._stop_evt.is_set():
+                    self._disconnect(f"read from {self.config.port} failed: {exc}")
+                return
+            if not data:  # readable, yet nothing: the other end hung up
+                if not self._stop_evt.is_set():
+                    self._disconnect(
+                        f"read from {self.config.port} failed: the device reports readiness to "
+                        "read but returned no data (device disconnected?)"
+                    )
+                return
+            self._receive(data, t)
+
+    def _reader_loop_pyserial(self, port: serial.Serial) -> None:
+        """The reader where the port has no POSIX descriptor (pyserial's own calls)."""
         while not self._stop_evt.is_set():
             try:
                 data = port.read(1)
@@ -1009,3 +1080,18 @@ class SerialDevice:
         self._last_sample_t = t
         self._latest = sample
         self._sample_count += 1
+
+
+def _write(port: serial.Serial, data: bytes) -> None:
+    """Write ``data``: one ``write`` on the port's non-blocking descriptor where it has one (the
+    kernel takes a tick's frames at once), pyserial's timed write for whatever is left."""
+    fd = getattr(port, "fd", None)
+    if isinstance(fd, int):
+        try:
+            n = os.write(fd, data)
+        except BlockingIOError:
+            n = 0
+        if n == len(data):
+            return
+        data = data[n:]
+    port.write(data)

@@ -151,8 +151,11 @@ class ClockedSimDevice:
         c = np.asarray(cursor, dtype=np.float64).reshape(-1, 1)
         self._cursor = None if not np.isfinite(c[0, 0]) else c
 
-    def command(self, torque_nm: ArrayLike) -> None:
-        """Apply ``torque_nm`` (N·m) for one tick and let the tick pass."""
+    def command(self, torque_nm: ArrayLike, cursor: ArrayLike | None = None) -> None:
+        """Apply ``torque_nm`` (N·m) for one tick and let the tick pass; ``cursor``: this
+        tick's display rows (see :meth:`cursor`) first."""
+        if cursor is not None:
+            self.cursor(cursor)
         self.sim.command(torque_nm)
         self.sim.advance(None, self._cursor)
 

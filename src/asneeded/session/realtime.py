@@ -584,9 +584,10 @@ class RealtimeRunner:
                 t, sample.t_s - self.origin, pos, vel, cmd, out=sent,
                 device_fault=device_fault(sample, dev, self.stall(sample)),
             )  # fmt: skip
-            if has_cursor:
-                dev.cursor(cursor)
-            dev.command(sent)
+            if has_cursor:  # the display's rows and the command: one write on a serial link
+                dev.command(sent, cursor=cursor)
+            else:
+                dev.command(sent)
             if live is not None:
                 row = live_row
                 row[0], row[1], row[3] = pos, nan, self._target
