@@ -338,6 +338,192 @@ def test_leaving_the_range_while_stopped_is_recorded_and_blocks_reset():
 
 
 # --------------------------------------------------------------------------------------------
+# i2t thermal limit: E <- max(0, E + (tau_prev² - tau_c²) dt), THERMAL at E > Q, reset at Q/2
+
+
+def thermal_limits(tau_c: float, q: float, **overrides: float) -> SupervisorLimits:
+    return make_limits(thermal_continuous_nm=tau_c, thermal_capacity_nm2s=q, **overrides)
+
+
+def run_constant(sup: SafetySupervisor, tau: float, n_ticks: int, dt: float, k0: int = 0):
+    """n_ticks at t = k dt with a constant command; (outputs, heats) after each tick."""
+    out, heat = np.empty(n_ticks), np.empty(n_ticks)
+    for i in range(n_ticks):
+        t = (k0 + i) * dt
+        out[i] = sup.filter(t, t, 0.2, 0.5, tau)[0]
+        heat[i] = sup.heat_nm2s[0]
+    return out, heat
+
+
+@pytest.mark.parametrize(
+    ("tau", "tau_c", "q", "dt"),
+    [
+        (6.0, 4.0, 2.0, 1e-3),  # t* = 2 / (36 - 16) = 0.1 s
+        (-6.0, 4.0, 2.0, 1e-3),  # the sign does not matter: tau² heats
+        (9.5, 1.0, 30.0, 1e-3),  # t* = 30 / 89.25 = 0.33613... s
+        (4.5, 4.0, 0.5, 1.0 / 1024),  # t* = 0.5 / 4.25 = 0.117647... s, a binary tick
+        (10.0, 0.5, 1.0, 0.01),  # 100 Hz
+    ],
+)
+def test_constant_torque_above_tau_c_trips_at_the_closed_form_time(tau, tau_c, q, dt):
+    t_star = q / (tau * tau - tau_c * tau_c)  # E(t) = (tau² - tau_c²) t from cold
+    sup = SafetySupervisor(thermal_limits(tau_c, q, saturation_fault_s=10.0))
+    n = round(t_star / dt) + 50
+    out, heat = run_constant(sup, tau, n, dt)
+    (event,) = faults(sup)
+    assert event.cause == C.THERMAL and event.state == S.FAULT_FADING
+    k_trip = round(event.time_s / dt)
+    assert t_star <= event.time_s < t_star + dt + 1e-12  # the first tick after t*, within one
+    # E follows the closed form up to the trip (the torque sent is tau from tick 0 on)
+    k = np.arange(k_trip + 1)
+    np.testing.assert_allclose(heat[: k_trip + 1], (tau * tau - tau_c * tau_c) * k * dt, rtol=1e-12)
+    assert event.value == heat[k_trip] > q and event.limit == q
+    assert "i2t heat" in event.message and "N²·m²·s" in event.message
+    assert "cool" in event.message
+    np.testing.assert_array_equal(out[:k_trip], tau)
+    assert out[k_trip] == tau  # the fade starts from the last torque sent
+    assert np.all(np.abs(out[k_trip + 1 :]) < abs(tau))
+
+
+@pytest.mark.parametrize("tau", [4.0, -4.0, 3.999, 1.0, 0.0])
+def test_torque_at_or_below_tau_c_never_heats(tau):
+    sup = SafetySupervisor(thermal_limits(4.0, 1e-6, torque_max_nm=10.0))
+    out, heat = run_constant(sup, tau, 5000, 1e-3)
+    assert np.all(heat == 0.0) and np.all(out == tau)
+    assert sup.state_of(0) == S.OK and not sup.events
+
+
+def test_heat_never_goes_below_zero_and_cools_at_tau_c_squared():
+    sup = SafetySupervisor(thermal_limits(2.0, 100.0))
+    _, heat = run_constant(sup, 6.0, 11, DT)  # ten heating ticks: E = 10 (36 - 4) DT
+    assert heat[-1] == 10 * 32 * DT
+    _, cool = run_constant(sup, 0.0, 100, DT, k0=11)
+    # the first tick still heats with the last 6 N·m; then -4 DT a tick, floored at 0
+    expected = np.maximum(0.0, heat[-1] + 32 * DT - 4 * DT * np.arange(100))
+    np.testing.assert_array_equal(cool, expected)
+    assert cool[-1] == 0.0
+
+
+def test_thermal_reset_refused_while_hot_then_allowed_after_the_cooling_time():
+    # 6 N·m over tau_c 1 heats 35 DT a tick; E = Q = 70 DT at tick 2 passes (strictly above
+    # trips), E = 105 DT at tick 3 trips; fade 0: zero torque from tick 3, cooling DT a tick
+    tau, tau_c, q = 6.0, 1.0, 70 * DT
+    sup = SafetySupervisor(thermal_limits(tau_c, q, fade_time_s=0.0))
+    out, heat = run_constant(sup, tau, 4, DT)
+    (event,) = faults(sup)
+    assert heat.tolist() == [0.0, 35 * DT, 70 * DT, 105 * DT]
+    assert event.time_s == 3 * DT and event.value == 105 * DT and event.limit == q
+    assert out.tolist() == [tau, tau, tau, 0.0] and sup.state_of(0) == S.FAULT
+    cool_ticks = round((105 * DT - q / 2) / tau_c**2 / DT)  # the closed form: 70 ticks
+    assert cool_ticks == 70
+    for k in range(4, 3 + cool_ticks + 1):  # judged on tick k - 1: E > Q/2, refused
+        with pytest.raises(ResetRefusedError) as info:
+            sup.reset()
+        assert info.value.causes == [C.THERMAL]
+        left = (float(sup.heat_nm2s[0]) - q / 2) / tau_c**2
+        assert left > 0 and f"cools to that in {left:.3g} s" in str(info.value)
+        assert "still hot" in str(info.value) and "half its thermal capacity" in str(info.value)
+        run_constant(sup, tau, 1, DT, k0=k)  # the command is ignored: zero torque
+    assert float(sup.heat_nm2s[0]) == q / 2  # cooled after exactly the closed-form time
+    assert sup.reset().tolist() == [0]
+    assert sup.heat_nm2s[0] == q / 2  # a reset does not cool the motor
+    assert run_constant(sup, 1.0, 1, DT, k0=3 + cool_ticks + 1)[0][0] == 1.0
+
+
+def test_a_hot_motor_blocks_the_reset_of_another_fault():
+    """A watchdog trip whose fade heats the motor past Q: the reset would trip THERMAL at once,
+    so it is refused while E > Q (not Q/2: the latched cause is not THERMAL)."""
+    sup = SafetySupervisor(thermal_limits(1.0, 10 * DT))
+    run_constant(sup, 5.0, 1, DT)  # E = 0 at tick 0; 24 DT a tick from then on
+    tick(sup, 1, torque_cmd=5.0, age=0.1)  # stale: WATCHDOG, E = 24 DT > Q already
+    assert sup.cause[0] == C.WATCHDOG
+    k = 2
+    while sup.state_of(0) != S.FAULT:
+        tick(sup, k)
+        k += 1
+    with pytest.raises(ResetRefusedError, match=r"above .* \(its thermal capacity\)") as info:
+        sup.reset()
+    assert info.value.causes == [C.THERMAL]
+    while sup.heat_nm2s[0] > 10 * DT:
+        tick(sup, k, torque_cmd=0.0)
+        k += 1
+    assert sup.reset().tolist() == [0]  # E <= Q: allowed (no half-capacity wait)
+    assert len(faults(sup)) == 1
+
+
+def test_thermal_trips_while_stopping_and_keeps_the_stop_fade():
+    sup = SafetySupervisor(thermal_limits(1.0, 0.5))  # the fade from 8 N·m passes Q at tick 9
+    run_constant(sup, 8.0, 1, DT)
+    sup.stop()
+    out, _ = run_constant(sup, 8.0, FADE_TICKS + 2, DT, k0=1)
+    (event,) = faults(sup)
+    assert event.cause == C.THERMAL and "continues the stop's fade" in event.message
+    assert 1 < round(event.time_s / DT) < FADE_TICKS
+    np.testing.assert_array_equal(out, closed_form_fade(8.0, np.arange(FADE_TICKS + 2)))
+    assert sup.state_of(0) == S.FAULT
+
+
+@pytest.mark.parametrize(("tau_c", "q"), [(INF, 1e-9), (1e-3, INF), (INF, INF)])
+def test_an_infinite_thermal_limit_is_off(tau_c, q):
+    sup = SafetySupervisor(thermal_limits(tau_c, q))
+    _, heat = run_constant(sup, 10.0, 2000, 1e-3)
+    assert sup.state_of(0) == S.OK and not faults(sup)
+    assert np.all(np.isfinite(heat)) and np.all(heat >= 0)
+    if tau_c == INF:
+        assert np.all(heat == 0.0)  # -inf heat floored, never inf * 0 = NaN
+    sup.stop()
+    run_constant(sup, 0.0, FADE_TICKS + 1, 1e-3, k0=2000)
+    assert sup.reset().tolist() == [0]
+
+
+def test_default_limits_have_no_thermal_limit():
+    lim = make_limits()
+    assert lim.thermal_continuous_nm.tolist() == [INF]
+    assert lim.thermal_capacity_nm2s.tolist() == [INF]
+    sup = SafetySupervisor(lim)
+    run_constant(sup, 10.0, 100, DT)
+    assert sup.heat_nm2s.tolist() == [0.0]
+
+
+@st.composite
+def torque_sequences(draw):
+    tau_c = draw(st.floats(0.1, 5.0))
+    q = draw(st.floats(1e-3, 1.0))
+    taus = draw(st.lists(st.floats(-10.0, 10.0), min_size=1, max_size=200))
+    dts = draw(st.lists(st.sampled_from([0.0, 1e-3, 1.0 / 1024, 0.01]), min_size=len(taus),
+                        max_size=len(taus)))  # fmt: skip
+    return tau_c, q, taus, dts
+
+
+@settings(max_examples=80, deadline=None)
+@given(torque_sequences())
+def test_property_heat_is_the_i2t_recurrence_and_trips_when_it_passes_q(case):
+    tau_c, q, taus, dts = case
+    sup = SafetySupervisor(thermal_limits(tau_c, q, torque_max_nm=10.0, fade_time_s=0.0))
+    t, e, sent_before, tripped = 0.0, 0.0, 0.0, None
+    for k, (tau, dt) in enumerate(zip(taus, dts, strict=True)):
+        t += dt if k else 0.0
+        out = float(sup.filter(t, t, 0.0, 0.0, tau)[0])
+        if k:
+            e = max(0.0, e + (sent_before**2 - tau_c**2) * dt)
+        got = float(sup.heat_nm2s[0])
+        assert got >= 0.0 and math.isfinite(got)
+        assert got == pytest.approx(e, rel=1e-9, abs=1e-12)
+        if tripped is None and got > q:
+            tripped = k
+        sent_before = out
+    if all(abs(x) <= tau_c for x in taus):
+        assert sup.heat_nm2s[0] == 0.0
+    thermal = [ev for ev in faults(sup) if ev.cause == C.THERMAL]
+    if tripped is None:
+        assert not faults(sup)
+    else:
+        (ev,) = thermal
+        assert ev.time_s == pytest.approx(sum(dts[1 : tripped + 1]))
+        assert ev.value > q and ev.limit == q
+
+
+# --------------------------------------------------------------------------------------------
 # Batch = each unit alone
 
 
@@ -350,6 +536,8 @@ def _random_case(rng: np.random.Generator, n: int, n_ticks: int):
         fade_time_s=np.where(rng.random(n) < 0.2, 0.0, rng.uniform(0.0, 0.03, n)),
         watchdog_timeout_s=rng.uniform(0.002, 0.05, n),
         saturation_fault_s=np.where(rng.random(n) < 0.2, 0.0, rng.uniform(0.0, 0.03, n)),
+        thermal_continuous_nm=np.where(rng.random(n) < 0.3, INF, rng.uniform(1.0, 6.0, n)),
+        thermal_capacity_nm2s=np.where(rng.random(n) < 0.1, INF, rng.uniform(0.02, 0.5, n)),
     )
     shape = (n_ticks, n)
     pos = rng.normal(0.0, 0.8, shape)
@@ -443,7 +631,8 @@ def test_thousand_units_in_one_batch_equal_each_unit_alone():
     kinds = {e.kind for e in batch.events}
     assert kinds == set(EventKind)  # the mix exercised every kind of event
     causes = {e.cause for e in batch.events if e.is_fault}
-    assert causes >= set(FaultCause) - {C.NONE, C.OPERATOR_STOP}
+    device_only = {C.ENCODER_JUMP, C.BAD_FRAMES}  # raised by the firmware, never by the host
+    assert causes == set(FaultCause) - {C.NONE, C.OPERATOR_STOP} - device_only
 
 
 special = st.sampled_from([NAN, INF, -INF])
@@ -468,6 +657,12 @@ def cases(draw):
         fade_time_s=draw(hnp.arrays(np.float64, n, elements=st.floats(0.0, 0.02))),
         watchdog_timeout_s=draw(hnp.arrays(np.float64, n, elements=st.floats(0.001, 0.02))),
         saturation_fault_s=draw(hnp.arrays(np.float64, n, elements=st.floats(0.0, 0.02))),
+        thermal_continuous_nm=draw(
+            hnp.arrays(np.float64, n, elements=st.one_of(st.just(INF), st.floats(0.1, 20.0)))
+        ),
+        thermal_capacity_nm2s=draw(
+            hnp.arrays(np.float64, n, elements=st.one_of(st.just(INF), st.floats(1e-4, 1.0)))
+        ),
     )
     pos = draw(_inputs(-4.0, 4.0, n_ticks, n))
     vel = draw(_inputs(-12.0, 12.0, n_ticks, n))
@@ -511,6 +706,13 @@ def test_property_batch_equals_singles_and_output_is_safe(case):
         ({"torque_max_nm": "lots"}, ["torque_max_nm must be a number"]),
         ({"torque_max_nm": [1.0, 2.0], "fade_time_s": [0, 1, 2]}, ["different lengths"]),
         ({"torque_max_nm": [[1.0]]}, ["1-D array over units"]),
+        ({"thermal_continuous_nm": 0.0}, ["thermal_continuous_nm must be > 0 N·m", "inf"]),
+        ({"thermal_continuous_nm": -2.0}, ["thermal_continuous_nm must be > 0 N·m", "-2 N·m"]),
+        ({"thermal_continuous_nm": NAN}, ["thermal_continuous_nm must be a number or +inf"]),
+        ({"thermal_capacity_nm2s": -INF}, ["thermal_capacity_nm2s must be a number or +inf"]),
+        ({"thermal_capacity_nm2s": 0.0}, ["thermal_capacity_nm2s must be > 0 N²·m²·s"]),
+        ({"thermal_capacity_nm2s": [1.0, NAN]}, ["unit(s) [1]", "NaN or -inf"]),
+        ({"thermal_capacity_nm2s": "hot"}, ["thermal_capacity_nm2s must be a number"]),
     ],
 )
 def test_limits_validation_messages(overrides, words):
@@ -534,6 +736,23 @@ def test_limits_from_degrees_and_broadcast():
         SupervisorLimits.from_degrees(130, 120, 180, 12.0)
     with pytest.raises(ParameterError, match="position_min_deg must be a number"):
         SupervisorLimits.from_degrees("low", 120, 180, 12.0)
+
+
+def test_thermal_limits_in_from_degrees_unit_to_dict_and_packed():
+    lim = SupervisorLimits.from_degrees(
+        -30, [90, 120], 180, 12.0, thermal_continuous_nm=[3.0, INF], thermal_capacity_nm2s=2.5
+    )
+    assert lim.thermal_continuous_nm.tolist() == [3.0, INF]
+    assert lim.thermal_capacity_nm2s.tolist() == [2.5, 2.5]
+    assert lim.unit(1).thermal_continuous_nm.tolist() == [INF]
+    d = lim.to_dict()
+    assert d["thermal_continuous_nm"] == [3.0, None]  # JSON has no infinity
+    assert d["thermal_capacity_nm2s"] == [2.5, 2.5]
+    again = SupervisorLimits(**d)
+    np.testing.assert_array_equal(again.packed(), lim.packed())
+    assert lim.packed().shape == (9, 2)
+    assert SupervisorLimits(-1, 1, 1, 1, thermal_continuous_nm=None).thermal_continuous_nm[0] == INF
+    assert make_limits().to_dict()["thermal_capacity_nm2s"] == [None]
 
 
 def test_filter_rejects_bad_clock_and_shapes_and_keeps_its_state():

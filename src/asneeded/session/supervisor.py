@@ -12,6 +12,10 @@ for every unit, in this order of priority:
 2. ``NONFINITE_SENSOR``: position or velocity is NaN/Inf;
 3. ``POSITION_LIMIT``: position outside [position_min_rad, position_max_rad];
 4. ``VELOCITY_LIMIT``: |velocity| > velocity_max_rad_s;
+4b. ``THERMAL``: the motor's i2t heat E exceeds ``thermal_capacity_nm2s`` (Q), where every tick
+   E <- max(0, E + (tau_prev² - tau_c²) dt), tau_prev the torque sent on the previous tick,
+   tau_c = ``thermal_continuous_nm`` (the torque the motor holds for ever) and dt the time since
+   the previous tick; a THERMAL fault resets only once E <= Q/2 (the motor has cooled);
 5. ``NONFINITE_COMMAND``: the commanded torque is NaN/Inf (it never reaches the output);
 6. torque saturation: |command| > torque_max_nm is clamped to ±torque_max_nm (one ``CLAMPED``
    event per episode); an episode lasting ``saturation_fault_s`` or longer is the fault
@@ -28,7 +32,7 @@ A fade is linear in time, from the torque last sent before the trip to zero over
 ``fade_time_s`` (zero on the tripping tick when ``fade_time_s`` is 0); while fading the command is
 ignored. FAULT is latched: the output stays exactly 0 until :meth:`SafetySupervisor.reset`, which
 is refused while the cause persists. Command checks (5, 6) apply only in OK, where the command
-would reach the device; sensor checks (1-4) apply in OK, FADING_STOP and STOPPED, so a joint that
+would reach the device; sensor checks (1-4b) apply in OK, FADING_STOP and STOPPED, so a joint that
 leaves its range while stopped is recorded as a fault too. Every trip is exactly one event.
 
 Units: position in rad, velocity in rad/s, torque in N·m, time in s. Limits given in degrees:
@@ -91,6 +95,11 @@ class FaultCause(IntEnum):
     WATCHDOG = 6  # stale sample (communication fault)
     OPERATOR_STOP = 7
     DEVICE_FAULT = 8  # the device latched a fault of its own and holds its motors safe
+    THERMAL = 9  # the motor's i2t thermal limit (heat beyond thermal_capacity_nm2s)
+    # Found by the device only (its own safety state machine, firmware/core/asn_safety.c); the
+    # host never raises them, but the one table of causes (firmware/core/asn_causes.h) has them.
+    ENCODER_JUMP = 10  # the angle moved further in one tick than the joint can
+    BAD_FRAMES = 11  # too many malformed frames from the host
 
 
 class EventKind(IntEnum):
@@ -107,14 +116,17 @@ _OK, _FADING_STOP, _STOPPED, _FAULT_FADING, _FAULT = (int(s) for s in Supervisor
 _NONE = int(FaultCause.NONE)
 _POSITION, _VELOCITY, _SATURATION = 1, 2, 3
 _NONFINITE_COMMAND, _NONFINITE_SENSOR, _WATCHDOG, _OPERATOR_STOP, _DEVICE = 4, 5, 6, 7, 8
+_THERMAL = 9
 _EV_FAULT, _EV_CLAMPED = int(EventKind.FAULT), int(EventKind.CLAMPED)
 
 # Rows of the packed arrays, one column per unit. Parameters (read only):
-P_MIN, P_MAX, V_MAX, T_MAX, FADE, WDOG, SAT = range(7)
+P_MIN, P_MAX, V_MAX, T_MAX, FADE, WDOG, SAT, TH_C, TH_Q = range(9)
+N_PARAM_ROWS = 9
 # State, advanced in place every tick (NaN = not set):
 STATE, CAUSE, LAST_OUT, FADE_T0, FADE_TAU0, FADE_END, SAT_T0 = range(7)
 LAST_AGE, LAST_POS, LAST_VEL, LAST_CMD, LAST_DEV = range(7, 12)  # inputs, for reset() checks
-N_STATE_ROWS = 12
+THERMAL_E, LAST_T = 12, 13  # i2t heat (N²·m²·s, 0 = cold) and the last tick's clock (s)
+N_STATE_ROWS = 14
 FADE_TOLERANCE_S = 1e-9  # a fade this close to its end is over (see fade_torque)
 # This tick's inputs (read only):
 IN_SAMPLE_T, IN_POS, IN_VEL, IN_CMD, IN_DEVICE = range(5)  # IN_DEVICE: the device's fault code
@@ -138,9 +150,16 @@ def _degrees(rad: float) -> str:
     return f"{math.degrees(rad):.3g}°"
 
 
-def _unit_array(name: str, value: ArrayLike, n: int) -> NDArray[np.float64]:
-    """``value`` as a read-only float array of length ``n`` (a scalar is broadcast)."""
+def _unit_array(
+    name: str, value: ArrayLike, n: int, *, allow_inf: bool = False
+) -> NDArray[np.float64]:
+    """``value`` as a read-only float array of length ``n`` (a scalar is broadcast).
+
+    With ``allow_inf`` +inf is accepted (a limit that is off), and so is None, meaning +inf
+    (what :meth:`SupervisorLimits.to_dict` writes for it: JSON has no infinity)."""
     try:
+        if allow_inf:
+            value = _none_is_inf(value)
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise ParameterError(
@@ -155,8 +174,14 @@ def _unit_array(name: str, value: ArrayLike, n: int) -> NDArray[np.float64]:
         raise ParameterError(f"{name} is empty: give at least one value")
     if arr.size not in (1, n):
         raise ParameterError(f"{name} has {arr.size} values but the other limits have {n} units")
-    if not np.all(np.isfinite(arr)):
-        bad = np.flatnonzero(~np.isfinite(arr))[:5].tolist()
+    good = np.isfinite(arr) | (arr == math.inf) if allow_inf else np.isfinite(arr)
+    if not np.all(good):
+        bad = np.flatnonzero(~good)[:5].tolist()
+        if allow_inf:
+            raise ParameterError(
+                f"{name} must be a number or +inf (no limit); unit(s) {bad} hold NaN or -inf: "
+                "a limit that is not a number cannot be enforced"
+            )
         raise ParameterError(
             f"{name} must be finite; unit(s) {bad} hold NaN or Inf: "
             "a limit that is not a number cannot be enforced"
@@ -164,6 +189,17 @@ def _unit_array(name: str, value: ArrayLike, n: int) -> NDArray[np.float64]:
     out = np.array(np.broadcast_to(arr, (n,)), dtype=np.float64)  # own copy
     out.setflags(write=False)
     return out
+
+
+def _none_is_inf(value: ArrayLike) -> ArrayLike:
+    """``value`` with None (and None elements) replaced by +inf."""
+    if value is None:
+        return math.inf
+    if isinstance(value, list | tuple) or (isinstance(value, np.ndarray) and value.dtype == object):
+        arr = np.array(value, dtype=object)
+        arr[np.equal(arr, None)] = math.inf
+        return arr
+    return value
 
 
 def _require(
@@ -180,6 +216,10 @@ def _require(
         shown = ", ".join(fmt(arr[i]) for i in idx[:5])
         where = "" if arr.size == 1 else f" (unit(s) {idx[:5].tolist()})"
         raise ParameterError(f"{name} must be {rule}; got {shown}{where}: {why}")
+
+
+#: The limits that may be +inf (off).
+_MAY_BE_INF = frozenset({"thermal_continuous_nm", "thermal_capacity_nm2s"})
 
 
 @dataclass(frozen=True, init=False, eq=False)
@@ -201,6 +241,14 @@ class SupervisorLimits:
             over-limit command a fault. Default 0.25 s: brief saturation in a fast movement is
             normal, a controller pinned at the device's safety limit for a quarter second is
             wound up or diverging.
+        thermal_continuous_nm: the motor's continuous torque tau_c, in N·m (> 0, +inf: no
+            thermal limit, the default): the i2t heat E grows while |torque| > tau_c and
+            decays while below, E <- max(0, E + (tau² - tau_c²) dt).
+        thermal_capacity_nm2s: the heat Q the motor takes above tau_c, in N²·m²·s (> 0, +inf:
+            no thermal limit, the default): E > Q is the fault THERMAL, whose reset waits until
+            E <= Q/2. A constant torque tau > tau_c from cold trips after Q / (tau² - tau_c²)
+            s. In :meth:`to_dict` an infinite value is None (JSON has no infinity), and the
+            constructor takes None as +inf.
     """
 
     position_min_rad: NDArray[np.float64]
@@ -210,6 +258,8 @@ class SupervisorLimits:
     fade_time_s: NDArray[np.float64]
     watchdog_timeout_s: NDArray[np.float64]
     saturation_fault_s: NDArray[np.float64]
+    thermal_continuous_nm: NDArray[np.float64]
+    thermal_capacity_nm2s: NDArray[np.float64]
 
     def __init__(
         self,
@@ -220,6 +270,8 @@ class SupervisorLimits:
         fade_time_s: ArrayLike = 0.2,
         watchdog_timeout_s: ArrayLike = 0.05,
         saturation_fault_s: ArrayLike = 0.25,
+        thermal_continuous_nm: ArrayLike = math.inf,
+        thermal_capacity_nm2s: ArrayLike = math.inf,
     ) -> None:
         given = {
             "position_min_rad": position_min_rad,
@@ -229,6 +281,8 @@ class SupervisorLimits:
             "fade_time_s": fade_time_s,
             "watchdog_timeout_s": watchdog_timeout_s,
             "saturation_fault_s": saturation_fault_s,
+            "thermal_continuous_nm": thermal_continuous_nm,
+            "thermal_capacity_nm2s": thermal_capacity_nm2s,
         }
         sizes = {int(np.size(v)) for v in given.values()} - {1}
         if len(sizes) > 1:
@@ -236,7 +290,8 @@ class SupervisorLimits:
             raise ParameterError(f"limit arrays have different lengths (units): {lengths}")
         n = sizes.pop() if sizes else 1
         for name, value in given.items():
-            object.__setattr__(self, name, _unit_array(name, value, n))
+            arr = _unit_array(name, value, n, allow_inf=name in _MAY_BE_INF)
+            object.__setattr__(self, name, arr)
         lo, hi = self.position_min_rad, self.position_max_rad
         if not np.all(lo < hi):
             idx = np.flatnonzero(~(lo < hi))
@@ -289,6 +344,22 @@ class SupervisorLimits:
             "it is how long a command may stay beyond torque_max before it is a fault",
             lambda v: f"{v:g} s",
         )
+        _require(
+            "thermal_continuous_nm",
+            self.thermal_continuous_nm,
+            lambda a: a > 0,
+            "> 0 N·m (or inf: no thermal limit)",
+            "it is the torque the motor holds for ever; at or below 0 any torque heats it",
+            lambda v: f"{v:g} N·m",
+        )
+        _require(
+            "thermal_capacity_nm2s",
+            self.thermal_capacity_nm2s,
+            lambda a: a > 0,
+            "> 0 N²·m²·s (or inf: no thermal limit)",
+            "it is the heat the motor takes above its continuous torque before it is a fault",
+            lambda v: f"{v:g} N²·m²·s",
+        )
 
     @classmethod
     def from_degrees(
@@ -300,6 +371,8 @@ class SupervisorLimits:
         fade_time_s: ArrayLike = 0.2,
         watchdog_timeout_s: ArrayLike = 0.05,
         saturation_fault_s: ArrayLike = 0.25,
+        thermal_continuous_nm: ArrayLike = math.inf,
+        thermal_capacity_nm2s: ArrayLike = math.inf,
     ) -> SupervisorLimits:
         """Limits from a range in degrees and a speed in deg/s (stored in rad and rad/s)."""
 
@@ -319,6 +392,8 @@ class SupervisorLimits:
             fade_time_s=fade_time_s,
             watchdog_timeout_s=watchdog_timeout_s,
             saturation_fault_s=saturation_fault_s,
+            thermal_continuous_nm=thermal_continuous_nm,
+            thermal_capacity_nm2s=thermal_capacity_nm2s,
         )
 
     @property
@@ -330,9 +405,13 @@ class SupervisorLimits:
         """The limits of one unit (N = 1)."""
         return SupervisorLimits(**{name: getattr(self, name)[index] for name in self._fields()})
 
-    def to_dict(self) -> dict[str, list[float]]:
-        """The limits as plain lists (for a session manifest)."""
-        return {name: getattr(self, name).tolist() for name in self._fields()}
+    def to_dict(self) -> dict[str, list[float | None]]:
+        """The limits as plain lists (for a session manifest); an infinite thermal limit (off)
+        is None, since JSON has no infinity (``SupervisorLimits(**d)`` reads it back)."""
+        return {
+            name: [None if v == math.inf else v for v in getattr(self, name).tolist()]
+            for name in self._fields()
+        }
 
     @staticmethod
     def _fields() -> tuple[str, ...]:
@@ -344,10 +423,12 @@ class SupervisorLimits:
             "fade_time_s",
             "watchdog_timeout_s",
             "saturation_fault_s",
+            "thermal_continuous_nm",
+            "thermal_capacity_nm2s",
         )
 
     def packed(self) -> NDArray[np.float64]:
-        """The kernel's parameter array: rows P_MIN ... SAT, one column per unit."""
+        """The kernel's parameter array: rows P_MIN ... TH_Q, one column per unit."""
         return np.stack([getattr(self, name) for name in self._fields()])
 
 
@@ -398,13 +479,27 @@ def supervise_tick(p, x, t, inp, out, ev, j0, j1):
     """Advance units (columns) j0 ... j1-1 by one tick at clock time ``t`` (s); return their
     event count.
 
-    ``p``: parameters (rows P_MIN ... SAT), ``x``: state (rows STATE ... LAST_CMD, updated in
+    ``p``: parameters (rows P_MIN ... TH_Q), ``x``: state (rows STATE ... LAST_T, updated in
     place), ``inp``: this tick's inputs (rows IN_SAMPLE_T, IN_POS, IN_VEL, IN_CMD), ``out``: the
     torque to send (N·m, written), ``ev``: this tick's new events (rows EV_KIND ... EV_LIMIT,
     written for every unit; kind 0 = none). No allocation.
     """
     n_events = 0
     for j in range(j0, j1):
+        # i2t, in every state (the motor cools while stopped): E <- max(0, E + (tau_prev² -
+        # tau_c²) dt), tau_prev the torque held since the previous tick; dt = 0 on the first
+        # tick (LAST_T NaN) and never negative. tau_c = inf gives -inf -> E = 0 (dt > 0 only,
+        # so never inf * 0 = NaN).
+        dt = t - x[LAST_T, j]
+        x[LAST_T, j] = t
+        heat = x[THERMAL_E, j]
+        if dt > 0.0:
+            tau_prev = x[LAST_OUT, j]
+            tau_c = p[TH_C, j]
+            heat = heat + (tau_prev * tau_prev - tau_c * tau_c) * dt
+            if not (heat > 0.0):
+                heat = 0.0
+            x[THERMAL_E, j] = heat
         st = x[STATE, j]
         age = t - inp[IN_SAMPLE_T, j]
         pos = inp[IN_POS, j]
@@ -425,6 +520,8 @@ def supervise_tick(p, x, t, inp, out, ev, j0, j1):
             cause, value, limit = sensor_fault(
                 p[P_MIN, j], p[P_MAX, j], p[V_MAX, j], p[WDOG, j], age, pos, vel, dev
             )
+            if cause == _NONE and heat > p[TH_Q, j]:  # the motor is too hot
+                cause, value, limit = _THERMAL, heat, p[TH_Q, j]
             if cause == _NONE and st == _OK:  # the command only matters where it is sent
                 if not np.isfinite(cmd):
                     cause, value, limit = _NONFINITE_COMMAND, cmd, np.nan
@@ -503,7 +600,9 @@ def _log_tick(x, ev, t, log):
 @njit(cache=True, error_model="numpy")
 def _reset_blockers(p, x, units, res):
     """For each unit in ``units``, the condition that forbids its reset (rows cause, value,
-    limit; cause 0 when the reset is allowed), judged on the last tick's inputs."""
+    limit; cause 0 when the reset is allowed, -1 while still fading), judged on the last
+    tick's inputs and the motor's heat: E > Q would trip THERMAL again, and a THERMAL fault
+    waits until E <= Q/2 (value E, limit the threshold)."""
     for k in range(units.size):
         j = units[k]
         st = x[STATE, j]
@@ -522,6 +621,10 @@ def _reset_blockers(p, x, units, res):
         )
         cmd = x[LAST_CMD, j]
         latched = x[CAUSE, j]
+        heat, cap = x[THERMAL_E, j], p[TH_Q, j]
+        cool = 0.5 * cap if latched == _THERMAL else cap  # the hysteresis of a THERMAL latch
+        if cause == _NONE and heat > cool:
+            cause, value, limit = _THERMAL, heat, cool
         if cause == _NONE and latched == _NONFINITE_COMMAND and not np.isfinite(cmd):
             cause, value, limit = _NONFINITE_COMMAND, cmd, np.nan
         if cause == _NONE and latched == _SATURATION and not (abs(cmd) <= p[T_MAX, j]):
@@ -600,6 +703,11 @@ def _condition(
     if cause == _NONFINITE_SENSOR:
         unit = "rad" if quantity == "position" else "rad/s"
         return f"the sensor reported a non-finite {quantity} ({value} {unit})"
+    if cause == _THERMAL:
+        return (
+            f"the motor's i2t heat {_n(value)} N²·m²·s beyond the limit {_n(limit)} N²·m²·s "
+            "(it ran above its continuous torque for too long)"
+        )
     if cause == _DEVICE:
         what = _DEVICE_FAULTS.get(int(value) if math.isfinite(value) else -1, "a fault")
         return f"the device reports {what} (code {value:.0f}) and holds its motors safe"
@@ -638,6 +746,10 @@ _REMEDY = {
     _NONFINITE_SENSOR: "check the sensor and its cable; reset when the readings are finite",
     _WATCHDOG: "check the connection to the device; reset when fresh samples arrive",
     _DEVICE: "see the device's fault report; reset the device, then the supervisor",
+    _THERMAL: (
+        "let the motor cool at zero torque; reset once its heat is at most half the capacity, "
+        "and lower the assistance (or check the controller) before going on"
+    ),
 }
 
 
@@ -646,11 +758,14 @@ class ResetRefusedError(RuntimeError):
 
     Attributes:
         units: the units whose reset was refused.
+        causes: for each of them, the FaultCause code that persists, or -1 while its output
+            is still fading (the same numbers as the device's asn_safety_reset()).
     """
 
-    def __init__(self, message: str, units: list[int]) -> None:
+    def __init__(self, message: str, units: list[int], causes: list[int] | None = None) -> None:
         super().__init__(message)
         self.units = units
+        self.causes = list(causes) if causes is not None else []
 
 
 # ---------------------------------------------------------------------------------------------
@@ -683,6 +798,7 @@ class SafetySupervisor:
         self._x[STATE] = _OK
         self._x[CAUSE] = _NONE
         self._x[LAST_OUT] = 0.0
+        self._x[THERMAL_E] = 0.0  # a cold motor; LAST_T stays NaN until the first tick
         self._inp = np.zeros((N_IN_ROWS, n))
         self._ev = np.zeros((4, n))
         self._t = -math.inf
@@ -720,6 +836,11 @@ class SafetySupervisor:
     def last_torque_nm(self) -> NDArray[np.float64]:
         """The torque (N·m) sent on the last tick (a copy)."""
         return self._x[LAST_OUT].copy()
+
+    @property
+    def heat_nm2s(self) -> NDArray[np.float64]:
+        """Each unit's i2t heat E (N²·m²·s, 0 when cold; 0 with no thermal limit; a copy)."""
+        return self._x[THERMAL_E].copy()
 
     @property
     def events(self) -> list[SupervisorEvent]:
@@ -868,8 +989,10 @@ class SafetySupervisor:
 
         The reset is all or nothing: it is refused (ResetRefusedError, naming each unit and
         why) while any selected unit is still fading, or its last sample would trip it again
-        (out of range, too fast, non-finite, stale), or its fault's cause persists (the last
-        command is still non-finite or beyond the torque limit). Units already OK are skipped.
+        (out of range, too fast, non-finite, stale, a motor hotter than its thermal capacity),
+        or its fault's cause persists (the last command is still non-finite or beyond the
+        torque limit; after THERMAL, an i2t heat above half the capacity, with the time it takes
+        to cool at zero torque). Units already OK are skipped; the heat is kept.
         """
         sel = self._select(units)
         sel = sel[self._x[STATE, sel] != _OK]
@@ -886,12 +1009,23 @@ class SafetySupervisor:
                 else:
                     quantity = "position" if not np.isfinite(self._x[LAST_POS, j]) else "velocity"
                     what = _condition(code, res[1, k], res[2, k], quantity, self._command)
+                    if code == _THERMAL:  # at zero torque E falls at tau_c² per second
+                        tau_c = float(self._p[TH_C, j])
+                        half = self._x[CAUSE, j] == _THERMAL
+                        what = (
+                            f"the motor is still hot: its i2t heat {_n(res[1, k])} N²·m²·s is "
+                            f"above {_n(res[2, k])} N²·m²·s "
+                            f"({'half its thermal capacity' if half else 'its thermal capacity'})"
+                            f"; at zero torque it cools to that in "
+                            f"{_n((res[1, k] - res[2, k]) / (tau_c * tau_c))} s"
+                        )
                     why = f"{what}; {_REMEDY[code]}"
                 reasons.append(f"unit {j}: {why}")
             more = "" if blocked.size <= 5 else f" (and {blocked.size - 5} more)"
             raise ResetRefusedError(
                 f"reset refused for {blocked.size} unit(s){more}: " + "; ".join(reasons),
                 units=sel[blocked].tolist(),
+                causes=[int(c) for c in res[0, blocked]],
             )
         x = self._x
         for j in sel.tolist():
