@@ -234,8 +234,9 @@ def test_vectors_cover_every_type_and_the_edge_cases():
     assert any(c.count(1) >= 4 for c in codes)
 
 
-@pytest.mark.parametrize("vector", VECTORS, ids=[v["name"][:60] for v in VECTORS])
-def test_vector_decodes_to_its_message(vector: dict):
+def check_vector_decodes(vector: dict) -> None:
+    """A valid vector's frame decodes to its message, with or without its delimiter, and
+    FrameReader takes it as one message."""
     frame = bytes.fromhex(vector["hex"])
     msg = decode(frame)
     assert to_json(msg) == vector["message"]
@@ -248,14 +249,13 @@ def test_vector_decodes_to_its_message(vector: dict):
     assert reader.dropped == 0
 
 
-@pytest.mark.parametrize("vector", VECTORS, ids=[v["name"][:60] for v in VECTORS])
-def test_vector_message_encodes_to_its_frame(vector: dict):
+def check_vector_encodes(vector: dict) -> None:
+    """A valid vector's message encodes to its frame, byte for byte."""
     assert encode(from_json(vector["message"])).hex() == vector["hex"]
 
 
-@pytest.mark.parametrize("vector", VECTORS, ids=[v["name"][:60] for v in VECTORS])
-def test_vector_frame_by_the_document(vector: dict):
-    """Each frame checked with the document's algorithms, not the module's."""
+def check_vector_by_the_document(vector: dict) -> None:
+    """A valid vector's frame checked with the document's algorithms, not the module's."""
     frame = bytes.fromhex(vector["hex"])
     assert frame.endswith(b"\x00") and 0 not in frame[:-1]
     body = ref_cobs_decode(frame[:-1])
@@ -264,6 +264,60 @@ def test_vector_frame_by_the_document(vector: dict):
     assert ref_crc32(body[:-4]) == crc == zlib.crc32(body[:-4])
     m = vector["message"]
     assert struct.unpack_from("<BBHQ", body) == (1, MsgType[m["type"]], m["seq"], m["time_us"])
+
+
+def check_invalid_vector(vector: dict) -> None:
+    """An invalid vector's frame is refused with its reason, by decode and by FrameReader."""
+    frame = bytes.fromhex(vector["hex"])
+    try:
+        decode(frame)
+    except ProtocolError as exc:
+        assert vector["reason"] in str(exc), f"refused for another reason: {exc}"
+    else:
+        raise AssertionError("decode accepted it")
+    if frame.count(0) == 1 and frame.endswith(b"\x00") and len(frame) > 1:
+        reader = FrameReader()
+        assert reader.feed(frame) == []
+        assert reader.dropped == 1
+        assert vector["reason"] in str(reader.last_error)
+
+
+VALID_CHECKS = (check_vector_decodes, check_vector_encodes, check_vector_by_the_document)
+
+
+def vector_failures(path: Path) -> list[str]:
+    """Every check of this module's vector tests run on the vectors file at ``path``: one line
+    per failed check, naming the vector (empty if all pass). The firmware's tests run the C
+    codec on the same file and use this to show that a corrupted file fails both."""
+    data = json.loads(path.read_text(encoding="utf-8"))
+    runs = [(check, "vector", v) for v in data["vectors"] for check in VALID_CHECKS]
+    runs += [(check_invalid_vector, "invalid vector", v) for v in data["invalid"]]
+    failures = []
+    for check, kind, vector in runs:
+        try:
+            check(vector)
+        except Exception as exc:  # an AssertionError, a ProtocolError or a malformed entry
+            failures.append(f"{kind} {vector.get('name')!r}: {check.__name__}: {exc!r}")
+    return failures
+
+
+@pytest.mark.parametrize("vector", VECTORS, ids=[v["name"][:60] for v in VECTORS])
+def test_vector_decodes_to_its_message(vector: dict):
+    check_vector_decodes(vector)
+
+
+@pytest.mark.parametrize("vector", VECTORS, ids=[v["name"][:60] for v in VECTORS])
+def test_vector_message_encodes_to_its_frame(vector: dict):
+    check_vector_encodes(vector)
+
+
+@pytest.mark.parametrize("vector", VECTORS, ids=[v["name"][:60] for v in VECTORS])
+def test_vector_frame_by_the_document(vector: dict):
+    check_vector_by_the_document(vector)
+
+
+def test_vector_file_has_no_failures():
+    assert vector_failures(ROOT / "tests" / "data" / "protocol_vectors.json") == []
 
 
 #: docs/protocol.md's worked example: SAMPLE seq 42 at 1.234567 s, acknowledging command 41,
@@ -308,14 +362,7 @@ def test_worked_example_field_by_field():
 
 @pytest.mark.parametrize("vector", INVALID, ids=[v["name"][:60] for v in INVALID])
 def test_invalid_vector_is_refused(vector: dict):
-    frame = bytes.fromhex(vector["hex"])
-    with pytest.raises(ProtocolError, match=re.escape(vector["reason"])):
-        decode(frame)
-    if frame.count(0) == 1 and frame.endswith(b"\x00") and len(frame) > 1:
-        reader = FrameReader()
-        assert reader.feed(frame) == []
-        assert reader.dropped == 1
-        assert vector["reason"] in str(reader.last_error)
+    check_invalid_vector(vector)
 
 
 def test_invalid_vectors_cover_the_failure_kinds():
