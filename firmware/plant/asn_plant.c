@@ -91,3 +91,16 @@ void asn_plant_advance(asn_plant *pl, uint64_t t_us) {
   pl->qd = (float)qd;
   pl->t_us += steps * step_us;
 }
+
+void asn_plant_command(asn_plant *pl, uint64_t t_us, float tau_nm) {
+  asn_plant_advance(pl, t_us); /* the old torque up to now */
+  asn_plant_set_torque(pl, tau_nm);
+}
+
+int32_t asn_plant_encoder(asn_plant *pl, uint64_t t_us, uint32_t counts_per_rev) {
+  double counts;
+  asn_plant_advance(pl, t_us);
+  /* count = angle / (2 pi / counts_per_rev), to the nearest (no libm: half away from zero) */
+  counts = (double)pl->q * ((double)counts_per_rev / 6.283185307179586);
+  return counts >= 0.0 ? (int32_t)(counts + 0.5) : -(int32_t)(0.5 - counts);
+}

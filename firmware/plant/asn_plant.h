@@ -39,4 +39,10 @@ void asn_plant_advance(asn_plant *pl, uint64_t t_us);
 /* The motor torque from now on, N·m. */
 void asn_plant_set_torque(asn_plant *pl, float tau_nm);
 
+/* A board's HAL over the plant (asn_hal.h): the motor command at t_us (the plant first advanced
+ * to t_us under the old torque), and the encoder count at t_us, the angle on a grid of
+ * 2 pi / counts_per_rev rad, rounded to the nearest count. */
+void asn_plant_command(asn_plant *pl, uint64_t t_us, float tau_nm);
+int32_t asn_plant_encoder(asn_plant *pl, uint64_t t_us, uint32_t counts_per_rev);
+
 #endif

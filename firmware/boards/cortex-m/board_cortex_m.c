@@ -36,7 +36,6 @@
 #define ASN_CM_RATE_HZ 500u
 #endif
 
-#define ASN_PI_F 3.14159265f
 
 int main(void);
 
@@ -58,18 +57,12 @@ size_t asn_hal_serial_read(uint8_t *buf, size_t cap) { return sf2_uart0_read(buf
 void asn_hal_serial_write(const uint8_t *p, size_t n) { sf2_uart0_write(p, n); }
 
 void asn_hal_motor(uint8_t dof, float command) {
-  if (dof != 0u) return;
-  asn_plant_advance(&s_plant, sf2_micros()); /* the old torque up to now */
-  asn_plant_set_torque(&s_plant, command);
+  if (dof == 0u) asn_plant_command(&s_plant, sf2_micros(), command);
 }
 
 int32_t asn_hal_encoder(uint8_t dof) {
-  float counts;
-  if (dof != 0u) return 0;
-  asn_plant_advance(&s_plant, sf2_micros());
-  /* count = angle / (2 pi / counts_per_rev), rounded to the nearest */
-  counts = s_plant.q * ((float)s_board.encoder_counts_per_rev[0] / (2.0f * ASN_PI_F));
-  return counts >= 0.0f ? (int32_t)(counts + 0.5f) : -(int32_t)(0.5f - counts);
+  return dof == 0u ? asn_plant_encoder(&s_plant, sf2_micros(), s_board.encoder_counts_per_rev[0])
+                   : 0;
 }
 
 uint16_t asn_hal_adc(uint8_t channel) {

@@ -63,7 +63,6 @@
 #define LOG_FLUSH_US 100000u  /* the log reaches its file at least this often, µs */
 #define BOOT_US 20000u        /* the "boot" after a host opens the port, µs */
 #define READ_CHUNK 512u
-#define PI_D 3.14159265358979
 #define REALTIME_PRIORITY 10  /* SCHED_FIFO, as the host's TICK_PRIORITY */
 
 static asn_device s_dev;
@@ -139,17 +138,13 @@ void asn_hal_serial_write(const uint8_t *p, size_t n) {
 }
 
 void asn_hal_motor(uint8_t dof, float command) {
-  if (dof != 0u) return;
-  asn_plant_advance(&s_plant, asn_hal_micros()); /* the old torque up to now */
-  asn_plant_set_torque(&s_plant, command);
+  if (dof == 0u) asn_plant_command(&s_plant, asn_hal_micros(), command);
 }
 
 int32_t asn_hal_encoder(uint8_t dof) {
-  double counts;
-  if (dof != 0u) return 0;
-  asn_plant_advance(&s_plant, asn_hal_micros());
-  counts = (double)s_plant.q / (2.0 * PI_D) * (double)s_board.encoder_counts_per_rev[0];
-  return (int32_t)lround(counts);
+  return dof == 0u
+             ? asn_plant_encoder(&s_plant, asn_hal_micros(), s_board.encoder_counts_per_rev[0])
+             : 0;
 }
 
 uint16_t asn_hal_adc(uint8_t channel) {
